@@ -1,0 +1,51 @@
+"""The ``pointweave`` command: thin subcommands over the library.
+
+Each subcommand lives in ``pipelines/commands/<name>.py`` and provides ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``. User errors
+(:class:`pointweave.errors.PointWeaveError`) print one line and exit 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from pointweave.errors import PointWeaveError
+
+# Order is the order `pointweave --help` lists them in.
+COMMANDS = ("info",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pointweave",
+        description="PointWeave: feed-forward novel-view synthesis from posed photos.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        module = importlib.import_module(f"pipelines.commands.{name.replace('-', '_')}")
+        cmd = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(cmd)
+        cmd.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args._run(args) or 0)
+    except PointWeaveError as err:
+        print(f"pointweave {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"pointweave {args.command}: interrupted; partial outputs were removed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

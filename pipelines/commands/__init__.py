@@ -1,0 +1,1 @@
+"""Subcommands of the `pointweave` CLI, one module each."""

@@ -1,0 +1,144 @@
+"""Views: a batch of posed images as the model takes them, and Scene -> normalized Views.
+
+``prepare_views`` is the single place where a Scene's views are cropped/resized to the
+model's working size and normalized (LagerNVS); it returns the :class:`Similarity` so
+anything produced in the normalized frame can be mapped back to the input world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from .cameras import Cameras, crop_intrinsics, resize_intrinsics
+from .normalize import Similarity, normalize_poses
+from .scene import Scene
+
+__all__ = ["Views", "prepare_views", "fit_image", "DEFAULT_NEAR", "DEFAULT_FAR"]
+
+# Used only when a Scene carries no near/far (ingest always writes them), in the
+# normalized frame where the context cameras lie within 1/1.35 of each other.
+DEFAULT_NEAR = 0.05
+DEFAULT_FAR = 100.0
+
+
+@dataclass
+class Views:
+    """Posed images in one frame.
+
+    Attributes:
+        images: ``(B, V, 3, H, W)`` float RGB in [0, 1] (may be None for target-only cameras).
+        cameras: :class:`Cameras` with batch shape ``(B, V)``.
+        near, far: ``(B, V)`` z-depth bounds in the same frame.
+    """
+
+    images: Tensor | None
+    cameras: Cameras
+    near: Tensor
+    far: Tensor
+
+    def to(self, *args, **kwargs) -> Views:
+        images = None if self.images is None else self.images.to(*args, **kwargs)
+        return Views(images, self.cameras.to(*args, **kwargs), self.near.to(*args, **kwargs),
+                     self.far.to(*args, **kwargs))
+
+    def __getitem__(self, view_index) -> Views:
+        """Select views along dimension V (keeps the batch dimension)."""
+        images = None if self.images is None else self.images[:, view_index]
+        cams = Cameras(self.cameras.K[:, view_index], self.cameras.w2c[:, view_index],
+                       self.cameras.height, self.cameras.width)
+        return Views(images, cams, self.near[:, view_index], self.far[:, view_index])
+
+    @property
+    def num_views(self) -> int:
+        return self.cameras.K.shape[1]
+
+
+def fit_image(image: np.ndarray, K: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-crop to the target aspect, then resize (LagerNVS order), updating ``K``.
+
+    ``image`` ``(H0, W0, 3)`` float, ``K`` ``(3, 3)`` pixels -> ``(height, width, 3)`` and new ``K``.
+    Downscaling uses area interpolation (anti-aliased), upscaling bilinear.
+    """
+    h0, w0 = image.shape[:2]
+    target_aspect = width / height
+    if w0 / h0 > target_aspect:
+        cw, ch = round(h0 * target_aspect), h0
+    else:
+        cw, ch = w0, round(w0 / target_aspect)
+    left, top = (w0 - cw) // 2, (h0 - ch) // 2
+    crop = image[top:top + ch, left:left + cw]
+    interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
+    out = cv2.resize(crop, (width, height), interpolation=interp)
+    Kt = torch.from_numpy(K)
+    Kt = resize_intrinsics(crop_intrinsics(Kt, left, top), width / cw, height / ch)
+    return np.clip(out, 0.0, 1.0).astype(np.float32), Kt.numpy()
+
+
+def prepare_views(
+    scene: Scene,
+    context: list[int],
+    targets: list[int] | None = None,
+    size: tuple[int, int] | None = None,
+    normalize: bool = True,
+    load_target_images: bool = True,
+) -> tuple[Views, Views | None, Similarity]:
+    """Scene views -> normalized context (and target) :class:`Views` with batch size 1.
+
+    Args:
+        scene: the posed images.
+        context: context view indices (view ``context[0]`` becomes the identity).
+        targets: optional target view indices.
+        size: ``(H, W)`` working size; default: the first context view's size.
+        normalize: apply LagerNVS normalization (disable only to study what it buys).
+    Returns:
+        context Views, target Views (or None) and the world -> normalized Similarity.
+    """
+    targets = targets or []
+    if size is None:
+        first = scene.views[context[0]]
+        size = (first.height, first.width)
+    H, W = size
+    all_idx = list(context) + list(targets)
+    w2c = torch.from_numpy(np.stack([scene.views[i].w2c for i in all_idx]))
+    names = [scene.views[i].name for i in all_idx]
+    V = len(context)
+    if normalize:
+        w2c_ctx, w2c_tgt, sim = normalize_poses(w2c[:V], w2c[V:] if targets else None, names)
+        w2c_all = w2c_ctx if w2c_tgt is None else torch.cat([w2c_ctx, w2c_tgt])
+    else:
+        sim = Similarity.identity()
+        w2c_all = w2c
+
+    images, Ks, nears, fars = [], [], [], []
+    for n, i in enumerate(all_idx):
+        view = scene.views[i]
+        load = n < V or load_target_images
+        if load:
+            img, K = fit_image(scene.load_image(i), view.K, H, W)
+            images.append(torch.from_numpy(img).permute(2, 0, 1))
+        else:
+            _, K = fit_image(np.zeros((view.height, view.width, 3), np.float32), view.K, H, W)
+        Ks.append(torch.from_numpy(K))
+        near = view.near / sim.scale if view.near is not None else DEFAULT_NEAR
+        far = view.far / sim.scale if view.far is not None else DEFAULT_FAR
+        nears.append(near)
+        fars.append(far)
+
+    K_all = torch.stack(Ks).float()
+    w2c_all = w2c_all.float()
+    near_all = torch.tensor(nears, dtype=torch.float32)
+    far_all = torch.tensor(fars, dtype=torch.float32)
+
+    def pack(sl: slice, imgs: list[Tensor] | None) -> Views:
+        stacked = torch.stack(imgs).unsqueeze(0) if imgs else None
+        cams = Cameras(K_all[sl].unsqueeze(0), w2c_all[sl].unsqueeze(0), H, W)
+        return Views(stacked, cams, near_all[sl].unsqueeze(0), far_all[sl].unsqueeze(0))
+
+    ctx = pack(slice(0, V), images[:V])
+    tgt = pack(slice(V, None), images[V:] if load_target_images else None) if targets else None
+    return ctx, tgt, sim
