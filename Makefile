@@ -1,6 +1,10 @@
 # Every set-up step a fresh machine needs lives here, so `make test` is the one
 # command a new user (and CI) types.
+SHELL := /bin/bash
+.SHELLFLAGS := -o pipefail -c
 PY ?= python3
+# This machine's pip config lists local wheel folders that may be absent; hide that noise only.
+QUIET := 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -13,9 +17,9 @@ sysdeps:
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory sysdeps
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --upgrade pip $(QUIET)
+	$(BIN)/python -m pip install --quiet torch==2.13.0 $(QUIET)
+	$(BIN)/python -m pip install --quiet -e '.[dev]' $(QUIET)
 	touch $(STAMP)
 
 venv: $(STAMP)

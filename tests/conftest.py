@@ -1,0 +1,33 @@
+"""Shared test fixtures: the real photo sets in ../shared/data and hypothesis settings."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+
+settings.register_profile(
+    "pointweave", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "pointweave"))
+
+
+def shared_set(name: str) -> Path:
+    """Path of a real photo set, or skip the test with the reason when it is absent."""
+    path = SHARED_DATA / name
+    if not path.exists():
+        pytest.skip(f"{path} not found: the real photo sets live in ../shared/data beside the checkout "
+                    "(present in CI; absent on a fresh user machine)")
+    return path
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.exists():
+        pytest.skip(f"{SHARED_DATA} not found: real photo sets are only present beside the CI checkout")
+    return SHARED_DATA
