@@ -7,10 +7,10 @@ import kornia.geometry.linalg as KL
 import numpy as np
 import pytest
 import torch
+from geometry_strategies import intrinsics, w2c_matrices
 from hypothesis import given
 from hypothesis import strategies as st
 
-from geometry_strategies import intrinsics, w2c_matrices
 from pointweave.cameras import (
     Cameras,
     c2w_from_w2c,

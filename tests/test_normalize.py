@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from geometry_strategies import rotations, w2c_matrices
 from hypothesis import given
 from hypothesis import strategies as st
 
-from geometry_strategies import rotations, w2c_matrices
 from pointweave.cameras import camera_centers, project
 from pointweave.errors import DegenerateCamerasError
 from pointweave.normalize import CAMERA_SCALE_MULTIPLIER, Similarity, normalize_poses

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from geometry_strategies import intrinsics, w2c_matrices
 from hypothesis import given
 from hypothesis import strategies as st
 from PIL import Image
 
-from geometry_strategies import intrinsics, w2c_matrices
 from pointweave.cameras import camera_centers, project
 from pointweave.errors import ImageError, SceneError
 from pointweave.images import load_image
@@ -60,8 +60,10 @@ def _edit(root: Path, fn) -> None:
     "edit, message",
     [
         (lambda d: d["views"][1].pop("K"), r"view 1 \(v1\): missing required key 'K'"),
-        (lambda d: d["views"][1].update(image="images/missing.png"), r"view 1 \(v1\): image 'images/missing.png' not found"),
-        (lambda d: d["views"][2].update(width=99), r"view 2 \(v2\): image 'images/v2.png' is 32x24 but scene.json says 99x24"),
+        (lambda d: d["views"][1].update(image="images/missing.png"),
+         r"view 1 \(v1\): image 'images/missing.png' not found"),
+        (lambda d: d["views"][2].update(width=99),
+         r"view 2 \(v2\): image 'images/v2.png' is 32x24 but scene.json says 99x24"),
         (lambda d: d["views"][0]["w2c"][0].__setitem__(3, float("nan")), r"view 0 \(v0\): w2c contains NaN"),
         (lambda d: d["views"][0]["w2c"][0].__setitem__(0, 2.0), r"view 0 \(v0\): w2c is not rigid"),
         (lambda d: d["views"][1]["K"][0].__setitem__(0, -5.0), r"view 1 \(v1\): K has a non-positive focal"),
