@@ -1,0 +1,63 @@
+"""What every importer shares: its options and the atomic write of the finished Scene."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pointweave.atomic import atomic_dir
+from pointweave.scene import Scene
+
+from ..errors import IngestError
+from ..nearfar import NearFarConfig
+from ..report import IngestReport
+from ..writer import PosedImage, write_scene
+
+__all__ = ["ImportOptions", "finish", "find_images_dir", "sorted_images"]
+
+
+@dataclass
+class ImportOptions:
+    """``working_size``: long-side cap of the written images (None keeps the source size, so
+    re-imports stay exact); ``images``: image sub-folder to use instead of the default;
+    ``scene``: which example of a multi-scene source (RE10K key)."""
+
+    working_size: int | None = None
+    images: str | None = None
+    scene: str | None = None
+    near_far: NearFarConfig = field(default_factory=NearFarConfig)
+    progress: bool = True
+
+
+def sorted_images(folder: Path) -> list[Path]:
+    from pointweave.images import IMAGE_SUFFIXES
+
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+                  and not p.name.startswith("."))
+
+
+def find_images_dir(root: Path, options: ImportOptions, candidates: Sequence[str], what: str) -> Path:
+    """The image folder: ``options.images`` if given, else the first existing candidate."""
+    if options.images is not None:
+        folder = root / options.images
+        if not folder.is_dir():
+            raise IngestError(f"{folder}: image folder not found (from --images)")
+        return folder
+    for name in candidates:
+        if (root / name).is_dir():
+            return root / name
+    raise IngestError(f"{root}: no image folder for {what} (looked for {', '.join(candidates)}); "
+                      "pass --images SUBDIR")
+
+
+def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict, report: IngestReport,
+           options: ImportOptions, overwrite: bool) -> tuple[Scene, IngestReport]:
+    """Write the Scene and its report into ``out`` atomically; returns the Scene rooted at ``out``."""
+    report.images_registered = len(posed)
+    with atomic_dir(out, overwrite=overwrite) as tmp:
+        with report.stage("write"):
+            write_scene(tmp, posed, provenance, max_size=options.working_size, progress=options.progress)
+        report.save(tmp)
+    return Scene.load(out), report

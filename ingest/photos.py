@@ -1,0 +1,499 @@
+"""A folder of photos -> a posed Scene, by pycolmap structure-from-motion on the CPU.
+
+Stages (each timed in the report and shown with a progress bar):
+
+1. ``load``: read every image once with :func:`pointweave.images.load_image` (EXIF rotation,
+   grayscale / RGBA / 16-bit all become upright 8-bit RGB), downscale to ``max_image_size`` and
+   write PNG copies grouped by camera (same size and EXIF make/model/focal share intrinsics).
+   Unreadable files are skipped with a warning.
+2. ``extract``: SIFT (``Device.cpu``).
+3. ``match``: exhaustive up to ``exhaustive_max_images`` images, else sequential (numbered names)
+   -- on pairs we generate, so each chunk advances the bar.
+4. ``map``: incremental mapping, the largest model kept. When it leaves images out, mapping is
+   retried once with relaxed thresholds (templeSparseRing: 13/16 -> 16/16) and the larger wins.
+5. ``undistort``: COLMAP undistortion to PINHOLE; near/far from the points each view sees.
+6. ``write``: the Scene at the working resolution, its pinhole COLMAP model in ``sparse/``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+from PIL import Image
+from tqdm import tqdm
+
+from pointweave.atomic import atomic_dir, check_output
+from pointweave.errors import ImageError
+from pointweave.images import IMAGE_SUFFIXES, load_image, save_image
+from pointweave.scene import Scene
+
+from .errors import IngestError
+from .nearfar import NearFarConfig, near_far_for_views
+from .report import IngestReport
+from .undistort import pinhole_K
+from .writer import PosedImage, safe_name, working_size, write_scene
+
+__all__ = ["SfMConfig", "ingest_photos", "reconstruct", "scan_images", "exhaustive_pairs",
+           "sequential_pairs", "choose_matching", "write_colmap_model"]
+
+MATCHING_MODES = ("auto", "exhaustive", "sequential")
+
+
+@dataclass
+class SfMConfig:
+    """Options of photo-folder ingest. Sizes are long-side pixels.
+
+    ``intrinsics``: known ``(fx, fy, cx, cy)`` in pixels of the input photos (EXIF-upright);
+    they are scaled with the photos and held fixed (PINHOLE), which is far more accurate
+    than self-calibration (calibration.md: 0.18° vs 0.78° median rotation error on the temple).
+    """
+
+    max_image_size: int = 1600
+    working_size: int | None = 1024
+    matching: str = "auto"
+    exhaustive_max_images: int = 60
+    sequential_overlap: int = 10
+    camera_model: str = "SIMPLE_RADIAL"
+    intrinsics: tuple[float, float, float, float] | None = None
+    camera_per_image: bool = False
+    max_num_features: int = 8192
+    peak_threshold: float = 0.02 / 3  # COLMAP's default; lower finds more features on flat photos
+    # Guided matching added nothing on the temple sets (all registered either way) but tripled
+    # the matching time (78 s vs 28 s on templeRing), so it is opt-in.
+    guided_matching: bool = False
+    relaxed_retry: bool = True
+    seed: int = 0
+    num_threads: int = -1
+    near_far: NearFarConfig = field(default_factory=NearFarConfig)
+    progress: bool = True
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        if self.matching not in MATCHING_MODES:
+            raise IngestError(f"--matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}")
+        if self.max_image_size < 64:
+            raise IngestError(f"--max-image-size must be at least 64 px, got {self.max_image_size}")
+        if self.intrinsics is not None and (len(self.intrinsics) != 4 or min(self.intrinsics[:2]) <= 0):
+            raise IngestError(f"--intrinsics must be fx,fy,cx,cy with positive focals, got {self.intrinsics}")
+
+
+# ------------------------------------------------------------------------------- scanning
+def _natural_key(path: Path) -> list:
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
+
+
+def scan_images(folder: str | os.PathLike) -> tuple[list[Path], list[Path]]:
+    """Image files of ``folder`` (not recursive) in natural order, and the other files ignored.
+
+    Raises :class:`IngestError` when the folder is missing or empty.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise IngestError(f"{folder}: not a folder; pass a folder of photos, a video file or a dataset folder")
+    files = sorted((p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")), key=_natural_key)
+    if not files:
+        raise IngestError(f"{folder}: the folder is empty; put the photos (JPEG/PNG) in it")
+    images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+    ignored = [p for p in files if p.suffix.lower() not in IMAGE_SUFFIXES]
+    return images, ignored
+
+
+def _looks_ordered(paths: Sequence[Path]) -> bool:
+    """Names that are one prefix plus consecutive-ish numbers (frame dumps, burst shots)."""
+    numbers, prefixes = [], set()
+    for p in paths:
+        m = re.match(r"^(.*?)(\d+)\D*$", p.stem)
+        if not m:
+            return False
+        prefixes.add(m.group(1))
+        numbers.append(int(m.group(2)))
+    if len(prefixes) != 1 or len(numbers) < 2:
+        return False
+    steps = np.diff(sorted(numbers))
+    return bool(np.all(steps > 0) and np.median(steps) <= 2)
+
+
+def choose_matching(paths: Sequence[Path], config: SfMConfig, ordered: bool | None = None) -> str:
+    """``exhaustive`` up to ``exhaustive_max_images``, beyond that ``sequential`` for ordered frames."""
+    if config.matching != "auto":
+        return config.matching
+    if len(paths) <= config.exhaustive_max_images:
+        return "exhaustive"
+    ordered = _looks_ordered(paths) if ordered is None else ordered
+    return "sequential" if ordered else "exhaustive"
+
+
+def exhaustive_pairs(n: int) -> list[tuple[int, int]]:
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+
+def sequential_pairs(n: int, overlap: int = 10, quadratic: bool = True) -> list[tuple[int, int]]:
+    """Each frame with its next ``overlap`` frames and, with ``quadratic``, frames ``2^k`` ahead
+    (COLMAP's sequential matcher), which ties a long sequence together against drift."""
+    pairs = set()
+    for i in range(n):
+        for d in range(1, overlap + 1):
+            if i + d < n:
+                pairs.add((i, i + d))
+        if quadratic:
+            for k in range(overlap):
+                if i + 2 ** k < n:
+                    pairs.add((i, i + 2 ** k))
+    return sorted(pairs)
+
+
+# ------------------------------------------------------------------------------- stage 1
+@dataclass
+class _Prepared:
+    source: Path
+    name: str           # view name in the Scene (the input file name)
+    rel: str            # path of the prepared copy under the work image folder
+    width: int
+    height: int
+    scale: float        # prepared / input (EXIF-upright) size
+    f35: float | None   # EXIF focal length in 35 mm equivalent
+
+
+def _exif_camera(path: Path) -> tuple[tuple, float | None]:
+    try:
+        with Image.open(path) as img:
+            exif = img.getexif()
+            sub = exif.get_ifd(0x8769)
+            key = (exif.get(0x010F), exif.get(0x0110), sub.get(0x920A))
+            f35 = sub.get(0xA405)
+            return key, float(f35) if f35 else None
+    except Exception:  # EXIF is optional metadata; a broken block must not skip the photo
+        return (None, None, None), None
+
+
+def _prepare(paths: Sequence[Path], image_dir: Path, config: SfMConfig, report: IngestReport) -> list[_Prepared]:
+    groups: dict[tuple, int] = {}
+    out: list[_Prepared] = []
+    used: set[str] = set()
+    for path in tqdm(paths, desc="load images", unit="img", disable=not config.progress):
+        try:
+            image = load_image(path)
+        except ImageError as err:
+            report.skip(path, str(err).split(": ", 1)[-1])
+            continue
+        h0, w0 = image.shape[:2]
+        if min(h0, w0) < 16:
+            report.skip(path, f"image is only {w0}x{h0} pixels")
+            continue
+        w, h = working_size(w0, h0, config.max_image_size)
+        if (w, h) != (w0, h0):
+            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+        exif_key, f35 = _exif_camera(path)
+        key = ("image", len(out)) if config.camera_per_image else (w, h, *exif_key)
+        group = groups.setdefault(key, len(groups))
+        stem = safe_name(path.stem)
+        base, k = stem, 1
+        while stem.lower() in used:
+            stem, k = f"{base}_{k}", k + 1
+        used.add(stem.lower())
+        rel = f"g{group}/{stem}.png"
+        save_image(image_dir / rel, image)
+        out.append(_Prepared(path, path.name, rel, w, h, w / w0, f35))
+    return out
+
+
+# ------------------------------------------------------------------------------- stages 2-4
+def _chunks(items: list, size: int) -> list[list]:
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _extract(db: Path, image_dir: Path, prepared: list[_Prepared], config: SfMConfig,
+             report: IngestReport) -> None:
+    names = [p.rel for p in prepared]
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = config.camera_model
+    if config.intrinsics is not None:
+        sizes = {(p.width, p.height) for p in prepared}
+        if len(sizes) != 1:
+            raise IngestError(f"--intrinsics needs photos of one size, found {len(sizes)} sizes "
+                              f"({', '.join(f'{w}x{h}' for w, h in sorted(sizes))})")
+        s = prepared[0].scale
+        fx, fy, cx, cy = config.intrinsics
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = ",".join(f"{v:.10g}" for v in (fx * s, fy * s, cx * s, cy * s))
+    pycolmap.Database.open(db).close()
+    mode = pycolmap.CameraMode.PER_IMAGE if config.camera_per_image else pycolmap.CameraMode.PER_FOLDER
+    pycolmap.import_images(db, image_dir, camera_mode=mode, image_names=names, options=reader)
+    if config.intrinsics is None:
+        _set_focal_priors(db, prepared)
+    options = pycolmap.FeatureExtractionOptions()
+    options.num_threads = config.num_threads
+    options.sift.max_num_features = config.max_num_features
+    options.sift.peak_threshold = config.peak_threshold
+    bar = tqdm(total=len(names), desc="extract SIFT", unit="img", disable=not config.progress)
+    for chunk in _chunks(names, 8):
+        pycolmap.extract_features(db, image_dir, image_names=chunk, camera_mode=mode, reader_options=reader,
+                                  extraction_options=options, device=pycolmap.Device.cpu)
+        bar.update(len(chunk))
+    bar.close()
+    database = pycolmap.Database.open(db)
+    try:
+        report.details["num_cameras"] = database.num_cameras()
+        report.details["num_keypoints"] = database.num_keypoints()
+    finally:
+        database.close()
+
+
+def _set_focal_priors(db: Path, prepared: list[_Prepared]) -> None:
+    """Use EXIF 35 mm-equivalent focal lengths as the initial focal (COLMAP's own EXIF lookup
+    is lost because we feed it re-encoded, EXIF-upright copies)."""
+    by_name = {p.rel: p for p in prepared}
+    database = pycolmap.Database.open(db)
+    try:
+        cameras = {c.camera_id: c for c in database.read_all_cameras()}
+        done = set()
+        for image in database.read_all_images():
+            p = by_name.get(image.name)
+            if p is None or p.f35 is None or image.camera_id in done:
+                continue
+            camera = cameras[image.camera_id]
+            focal = p.f35 / 36.0 * max(camera.width, camera.height)
+            params = np.array(camera.params)
+            for idx in camera.focal_length_idxs():
+                params[idx] = focal
+            camera.params = params
+            camera.has_prior_focal_length = True
+            database.update_camera(camera)
+            done.add(image.camera_id)
+    finally:
+        database.close()
+
+
+def _match(db: Path, work: Path, prepared: list[_Prepared], mode: str, config: SfMConfig,
+           report: IngestReport) -> None:
+    n = len(prepared)
+    pairs = exhaustive_pairs(n) if mode == "exhaustive" else sequential_pairs(n, config.sequential_overlap)
+    report.details["matching"] = mode
+    report.details["num_pairs"] = len(pairs)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = config.num_threads
+    matching.guided_matching = config.guided_matching
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = config.seed
+    bar = tqdm(total=len(pairs), desc=f"match ({mode})", unit="pair", disable=not config.progress)
+    chunk_size = max(32, len(pairs) // 20)
+    for k, chunk in enumerate(_chunks(pairs, chunk_size)):
+        pair_file = work / f"pairs_{k}.txt"
+        pair_file.write_text("".join(f"{prepared[i].rel} {prepared[j].rel}\n" for i, j in chunk))
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = pair_file
+        pycolmap.match_image_pairs(db, matching_options=matching, pairing_options=pairing,
+                                   verification_options=verification, device=pycolmap.Device.cpu)
+        bar.update(len(chunk))
+    bar.close()
+    database = pycolmap.Database.open(db)
+    try:
+        report.details["num_verified_pairs"] = database.num_verified_image_pairs()
+    finally:
+        database.close()
+
+
+def _mapper_options(n: int, config: SfMConfig, relaxed: bool) -> pycolmap.IncrementalPipelineOptions:
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = config.seed
+    options.mapper.random_seed = config.seed
+    options.triangulation.random_seed = config.seed
+    options.num_threads = config.num_threads
+    options.min_model_size = min(10, max(2, n // 4))
+    if config.intrinsics is not None:
+        options.ba_refine_focal_length = False
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+        options.mapper.abs_pose_refine_focal_length = False
+        options.mapper.abs_pose_refine_extra_params = False
+    if relaxed:
+        # Wide baselines and few views: accept weaker initial pairs and registrations, and keep
+        # two-view tracks (with 16 views on a ring most points are seen only twice).
+        options.mapper.init_min_num_inliers = 50
+        options.mapper.init_min_tri_angle = 8.0
+        options.mapper.abs_pose_min_num_inliers = 15
+        options.mapper.abs_pose_min_inlier_ratio = 0.1
+        options.mapper.max_reg_trials = 10
+        options.mapper.filter_min_tri_angle = 1.0
+        options.triangulation.ignore_two_view_tracks = False
+        options.min_model_size = 2
+    return options
+
+
+def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
+         report: IngestReport) -> pycolmap.Reconstruction | None:
+    attempts = []
+    best: pycolmap.Reconstruction | None = None
+    for relaxed in (False, True):
+        if relaxed and (not config.relaxed_retry or (best is not None and best.num_reg_images() == n)):
+            break
+        out = work / ("sparse_relaxed" if relaxed else "sparse")
+        out.mkdir()
+        bar = tqdm(total=n, desc="map" + (" (relaxed)" if relaxed else ""), unit="img",
+                   disable=not config.progress)
+        pycolmap.set_random_seed(config.seed)
+        models = pycolmap.incremental_mapping(db, image_dir, out, options=_mapper_options(n, config, relaxed),
+                                              initial_image_pair_callback=lambda bar=bar: bar.update(2),
+                                              next_image_callback=lambda bar=bar: bar.update(1))
+        bar.close()
+        largest = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
+        registered = 0 if largest is None else largest.num_reg_images()
+        attempts.append({"options": "relaxed" if relaxed else "default", "models": len(models),
+                         "registered": registered})
+        if largest is not None and (best is None or registered > best.num_reg_images()):
+            best = largest
+    report.details["mapping_attempts"] = attempts
+    return best
+
+
+# ------------------------------------------------------------------------------- stage 5-6
+def _undistort(best: pycolmap.Reconstruction, image_dir: Path, work: Path) -> tuple[pycolmap.Reconstruction, Path]:
+    model = work / "best"
+    model.mkdir()
+    best.write(model)
+    undist = work / "undistorted"
+    options = pycolmap.UndistortCameraOptions()
+    options.blank_pixels = 0.0
+    pycolmap.undistort_images(undist, model, image_dir, output_type="COLMAP", undistort_options=options)
+    return pycolmap.Reconstruction(undist / "sparse"), undist / "images"
+
+
+def _w2c(image: pycolmap.Image) -> np.ndarray:
+    w2c = np.eye(4)
+    w2c[:3] = image.cam_from_world().matrix()
+    return w2c
+
+
+def write_colmap_model(rec: pycolmap.Reconstruction, scene: Scene, folder: Path) -> None:
+    """Write ``rec`` (pinhole, already in the Scene's world) as ``folder`` with cameras rescaled to
+    the Scene's image sizes and image names equal to the Scene's files under ``images/``."""
+    by_name = {v.name: v for v in scene.views}
+    target: dict[int, tuple[int, int]] = {}
+    for image in rec.images.values():
+        view = by_name[image.name]
+        if target.setdefault(image.camera_id, (view.width, view.height)) != (view.width, view.height):
+            raise IngestError(f"{scene.path}: views sharing camera {image.camera_id} have different sizes")
+    for image in rec.images.values():
+        camera = rec.cameras[image.camera_id]
+        w, h = target[image.camera_id]
+        scale = np.array([w / camera.width, h / camera.height])
+        if np.any(scale != 1.0):
+            for point in image.points2D:
+                point.xy = point.xy * scale
+        image.name = Path(by_name[image.name].image).name
+    for camera_id, (w, h) in target.items():
+        camera = rec.cameras[camera_id]
+        if (camera.width, camera.height) != (w, h):
+            camera.rescale(w, h)
+    folder.mkdir(parents=True, exist_ok=True)
+    rec.write(folder)
+
+
+def reconstruct(
+    paths: Sequence[Path],
+    out: str | os.PathLike,
+    config: SfMConfig | None = None,
+    overwrite: bool = False,
+    report: IngestReport | None = None,
+    source: str | os.PathLike | None = None,
+    ordered: bool | None = None,
+) -> tuple[Scene, IngestReport]:
+    """Run SfM on image files and write the Scene folder ``out`` atomically.
+
+    Returns the Scene (rooted at ``out``) and the report (also saved as ``ingest_report.json``).
+    Raises :class:`IngestError` with fewer than 2 readable or registered images.
+    """
+    config = config or SfMConfig()
+    out = check_output(out, overwrite)
+    source = str(source if source is not None else (Path(paths[0]).parent if paths else out))
+    report = report or IngestReport(source=source, format="photos")
+    report.images_found = len(paths)
+    report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
+    if config.verbose:
+        pycolmap.logging.minloglevel = 0
+    else:
+        pycolmap.logging.minloglevel = 2
+    with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
+        work = Path(tmp)
+        image_dir = work / "images"
+        with report.stage("load"):
+            prepared = _prepare(paths, image_dir, config, report)
+        if len(prepared) < 2:
+            raise IngestError(f"{source}: only {len(prepared)} readable image(s) of {len(paths)}; SfM needs at "
+                              "least 2 overlapping photos (see the warnings above for skipped files)")
+        mode = choose_matching([p.source for p in prepared], config, ordered)
+        db = work / "database.db"
+        with report.stage("extract"):
+            _extract(db, image_dir, prepared, config, report)
+        with report.stage("match"):
+            _match(db, work, prepared, mode, config, report)
+        with report.stage("map"):
+            best = _map(db, image_dir, work, len(prepared), config, report)
+        registered = 0 if best is None else best.num_reg_images()
+        if registered < 2:
+            raise IngestError(
+                f"{source}: SfM registered {registered} of {len(prepared)} images; the photos do not overlap "
+                "enough to be posed together. Try: photos taken closer together (>= 60% overlap between "
+                "neighbours), --matching exhaustive, a larger --max-image-size, or known --intrinsics")
+        report.images_registered = registered
+        report.mean_reprojection_error_px = round(float(best.compute_mean_reprojection_error()), 4)
+        report.num_points = int(best.num_points3D())
+        reg_names = {img.name for img in best.images.values() if img.has_pose}
+        for p in prepared:
+            if p.rel not in reg_names:
+                report.skip(p.source, "not registered by SfM (too few matches with the other photos)")
+        report.details["cameras"] = [{"model": c.model_name, "width": c.width, "height": c.height,
+                                      "params": [round(float(v), 6) for v in c.params]}
+                                     for c in best.cameras.values()]
+        with report.stage("undistort"):
+            rec, undist_images = _undistort(best, image_dir, work)
+            by_rel = {p.rel: p for p in prepared}
+            images = sorted((img for img in rec.images.values() if img.has_pose),
+                            key=lambda img: prepared.index(by_rel[img.name]))
+            w2c = np.stack([_w2c(img) for img in images])
+            visible = [np.array([rec.points3D[pt.point3D_id].xyz for pt in img.points2D if pt.has_point3D()],
+                                dtype=np.float64).reshape(-1, 3) for img in images]
+            bounds = near_far_for_views(w2c, visible, config.near_far)
+            posed = []
+            for img, pose, nf in zip(images, w2c, bounds, strict=True):
+                camera = rec.cameras[img.camera_id]
+                p = by_rel[img.name]
+                suffix = ".jpg" if p.source.suffix.lower() in (".jpg", ".jpeg") else ".png"
+                posed.append(PosedImage(p.name, pinhole_K(camera), pose, camera.width, camera.height,
+                                        source=undist_images / img.name, suffix=suffix,
+                                        near=None if nf is None else nf[0], far=None if nf is None else nf[1]))
+            if any(nf is None for nf in bounds):
+                report.warn(f"{source}: some views see no sparse points; their near/far are left unset")
+        provenance = {"importer": "photos", "source": source, "matching": mode,
+                      "options": report.options}
+        with atomic_dir(out, overwrite=overwrite) as tmp_out:
+            with report.stage("write"):
+                scene = write_scene(tmp_out, posed, provenance, max_size=config.working_size,
+                                    progress=config.progress)
+                for img in rec.images.values():
+                    img.name = by_rel[img.name].name
+                write_colmap_model(rec, scene, tmp_out / "sparse")
+            report.save(tmp_out)
+    return Scene.load(out), report
+
+
+def ingest_photos(folder: str | os.PathLike, out: str | os.PathLike, config: SfMConfig | None = None,
+                  overwrite: bool = False) -> tuple[Scene, IngestReport]:
+    """``pointweave ingest PHOTOS_DIR -o SCENE_DIR``: a photo folder -> Scene (see module docstring)."""
+    folder = Path(folder)
+    images, ignored = scan_images(folder)
+    report = IngestReport(source=str(folder), format="photos")
+    for path in ignored:
+        report.ignored.append({"file": str(path), "reason": "not an image file"})
+    if not images:
+        raise IngestError(f"{folder}: no image files (JPEG/PNG/TIFF/WebP/BMP) found; "
+                          f"{len(ignored)} other file(s) were ignored")
+    return reconstruct(images, out, config, overwrite=overwrite, report=report, source=folder)
