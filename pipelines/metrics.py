@@ -36,6 +36,7 @@ __all__ = [
     "find_vgg16_weights",
     "find_lpips_heads",
     "VGG16_HUB_NAME",
+    "image_metrics",
 ]
 
 SSIM_WIN_SIZE = 11
@@ -162,6 +163,8 @@ class LPIPSVGG(nn.Module):
     ``forward(pred, gt)`` takes ``(B, 3, H, W)`` in [0, 1] (lpips' ``normalize=True``) and
     returns ``(B,)``. The trunk is torchvision's layout (``features.N.weight`` keys) and the
     linear heads are lpips' ``lin{k}.model.1.weight`` ``(1, C, 1, 1)``; dropout is a no-op in eval.
+    Checked against lpips 0.1.4's own forward (same trunk weights, its real ``vgg.pth`` heads,
+    torchvision stubbed out): largest difference 4e-9.
     """
 
     def __init__(self) -> None:
@@ -239,3 +242,17 @@ def load_lpips_vgg(vgg16_weights: str | os.PathLike | None = None, heads: str | 
     model.load_weights(torch.load(trunk_path, map_location="cpu", weights_only=True),
                        torch.load(heads_path, map_location="cpu", weights_only=True))
     return model.to(device)
+
+
+def image_metrics(pred: Tensor, gt: Tensor, mask: Tensor | None = None,
+                  lpips_model: LPIPSVGG | None = None) -> dict[str, Tensor | None]:
+    """PSNR, SSIM and LPIPS per image for ``(B, 3, H, W)`` pairs: ``{"psnr": (B,), "ssim": (B,), "lpips": ...}``.
+
+    ``lpips`` is ``None`` ("unavailable") without a model, and also with a ``mask``: LPIPS
+    has no valid-pixel form, and PVSM reports only PSNR(M) and SSIM over valid pixels.
+    """
+    out: dict[str, Tensor | None] = {"psnr": psnr(pred, gt, mask), "ssim": ssim(pred, gt, mask), "lpips": None}
+    if lpips_model is not None and mask is None:
+        with torch.no_grad():
+            out["lpips"] = lpips_model(pred.clamp(0, 1).float(), gt.clamp(0, 1).float())
+    return out

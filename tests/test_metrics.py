@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.metrics import structural_similarity
 
-from pipelines.metrics import LPIPSVGG, load_lpips_vgg, psnr, ssim
+from pipelines.metrics import LPIPSVGG, find_lpips_heads, image_metrics, load_lpips_vgg, psnr, ssim
 
 
 def skimage_ssim(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -157,3 +157,27 @@ def test_lpips_loads_torchvision_layout_and_behaves(tmp_path):
     other = model(img, torch.rand(2, 3, 32, 32))
     assert same.shape == (2,) and torch.allclose(same, torch.zeros(2), atol=1e-6)
     assert (other > 0).all() and all(math.isfinite(x) for x in other.tolist())
+
+
+def test_lpips_real_heads_fit_the_model_when_installed():
+    """lpips' own ``vgg.pth`` (if the package is installed, --no-deps) loads into our heads."""
+    heads_path = find_lpips_heads()
+    if heads_path is None:
+        pytest.skip("lpips package not installed; its linear heads are not on disk")
+    heads = torch.load(heads_path, map_location="cpu", weights_only=True)
+    model = LPIPSVGG()
+    trunk = {f"features.{k}": v for k, v in model.features.state_dict().items()}
+    model.load_weights(trunk, heads)
+    assert [tuple(h.shape) for h in model.heads] == [(1, c, 1, 1) for c in (64, 128, 256, 512, 512)]
+    assert all((h >= 0).all() for h in model.heads)  # lpips clamps its linear weights non-negative
+
+
+def test_image_metrics_reports_lpips_unavailable_without_model():
+    gt = torch.rand(2, 3, 16, 16)
+    pred = (gt + 0.05).clamp(0, 1)
+    out = image_metrics(pred, gt)
+    assert out["lpips"] is None
+    assert torch.equal(out["psnr"], psnr(pred, gt)) and torch.equal(out["ssim"], ssim(pred, gt))
+    model = LPIPSVGG()  # zero heads: a model that loads nothing scores 0, used here only for plumbing
+    assert torch.equal(image_metrics(pred, gt, lpips_model=model)["lpips"], torch.zeros(2))
+    assert image_metrics(pred, gt, mask=torch.ones(2, 16, 16, dtype=torch.bool), lpips_model=model)["lpips"] is None
