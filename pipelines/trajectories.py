@@ -36,6 +36,7 @@ __all__ = [
     "CameraPathError",
     "LAYOUTS",
     "auto_trajectory",
+    "capture_order",
     "classify_layout",
     "interpolate",
     "key_frame_indices",
@@ -213,6 +214,29 @@ def key_frame_indices(w2c_keys, num_frames: int, alpha: float = 1.0) -> np.ndarr
     return idx
 
 
+def capture_order(w2c) -> Tensor:
+    """An order ``(N,)`` of cameras ``(N, 4, 4)`` along the capture, for unordered inputs.
+
+    A greedy nearest-neighbour chain over :func:`key_frame_indices`' pose distance, started at
+    the camera farthest from the centroid (an end of the path). Scenes whose views are already
+    in capture order (video frames, COLMAP images sorted by name) should not need this.
+    """
+    w2c = _np(w2c)
+    N = w2c.shape[0]
+    C = _centres(w2c)
+    extent = max(float(np.linalg.norm(C - C.mean(0), axis=-1).max()) * 2, 1e-9)
+    R = Rotation.from_matrix(w2c[:, :3, :3])
+    angle = np.stack([(R * R[i].inv()).magnitude() for i in range(N)])
+    dist = np.linalg.norm(C[:, None] - C[None], axis=-1) + angle / math.pi * extent
+    order = [int(np.linalg.norm(C - C.mean(0), axis=-1).argmax())]
+    left = set(range(N)) - set(order)
+    while left:
+        nxt = min(left, key=lambda j: dist[order[-1], j])
+        order.append(nxt)
+        left.remove(nxt)
+    return torch.tensor(order, dtype=torch.int64)
+
+
 def interpolate(w2c_keys, K_keys, num_frames: int, alpha: float = 1.0) -> tuple[Tensor, Tensor]:
     """A smooth path through the keys in the given (capture) order.
 
@@ -282,7 +306,8 @@ def spiral(w2c_keys, K_keys, num_frames: int, near: float | None = None, far: fl
     default LLFF's 90th percentile of the keys' offsets) while looking at a focus point
     ``focus_depth`` in front. Focus: given; else LLFF's ``1 / (0.25 / (0.9 near) + 0.75 / (5 far))``
     when near/far are known; else the look-at point's depth when the optical axes converge in
-    front; else 5x the largest radius. K is the first key's. Returns ``(F, 4, 4)``, ``(F, 3, 3)``.
+    front; else 5x the largest radius (1 with a single camera, whose radii default to 5% of
+    the focus depth). K is the first key's. Returns ``(F, 4, 4)``, ``(F, 3, 3)``.
     """
     w2c, K = _check_keys(w2c_keys, K_keys)
     C_avg, fwd, up = _mean_frame(w2c)
@@ -296,12 +321,14 @@ def spiral(w2c_keys, K_keys, num_frames: int, near: float | None = None, far: fl
     if focus_depth is None:
         if near is not None and far is not None:
             focus_depth = 1.0 / (0.25 / (0.9 * near) + 0.75 / (5.0 * far))
-        else:
-            depth = float((_np(look_at_point(w2c)) - C_avg) @ fwd) if w2c.shape[0] > 1 else -1.0
-            spread = max(float(rads.max()), 1e-3)
+        elif rads.max() > 0:
+            depth = float((_np(look_at_point(w2c)) - C_avg) @ fwd)
+            spread = float(rads.max())
             focus_depth = depth if 0 < depth < 1e3 * spread else 5.0 * spread
+        else:  # one camera and no depth range: one unit ahead (about the normalized scene size)
+            focus_depth = 1.0
     if rads.max() <= 0:
-        rads = np.full(3, 0.1 * focus_depth)
+        rads = np.full(3, 0.05 * focus_depth)
     focus = C_avg + focus_depth * fwd
     theta = np.linspace(0.0, 2 * math.pi * rotations, num_frames, endpoint=False)
     # LLFF's offset [cos, -sin, -sin(zrate θ)] in OpenGL axes is [cos, sin, sin(zrate θ)] in OpenCV's.

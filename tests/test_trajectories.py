@@ -317,3 +317,43 @@ def test_missing_camera_files_raise_project_error(tmp_path):
                                "height": 4, "width": 4}))
     with pytest.raises(T.CameraPathError, match=str(bad)):
         T.load_cameras_json(bad)
+
+
+def test_capture_order_recovers_a_shuffled_path():
+    keys = walk_cameras(8)
+    perm = torch.tensor([3, 0, 6, 1, 7, 2, 5, 4])
+    order = T.capture_order(keys[perm])
+    recovered = perm[order].tolist()
+    assert recovered in (list(range(8)), list(range(7, -1, -1)))
+
+
+def test_single_camera_gets_a_small_finite_spiral():
+    w2c, K, layout = T.auto_trajectory(walk_cameras(1), K0, 12)
+    assert layout == "forward" and torch.isfinite(w2c).all()
+    moved = (camera_centers(w2c) - camera_centers(walk_cameras(1))).norm(dim=-1)
+    assert 0 < moved.max() < 0.2
+
+
+@settings(max_examples=30, deadline=None)
+@given(rotvec=st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3),
+       centre=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3),
+       fov=st.floats(0.5, 179.0), height=st.integers(2, 4000), width=st.integers(2, 4000))
+def test_camera_path_round_trip_property(tmp_path_factory, rotvec, centre, fov, height, width):
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+    w2c = np.eye(4)
+    w2c[:3, :3] = R
+    w2c[:3, 3] = -R @ np.array(centre)
+    focal = height / (2 * math.tan(math.radians(fov) / 2))
+    K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]])
+    path = tmp_path_factory.mktemp("cp") / "p.json"
+    T.save_camera_path(path, torch.from_numpy(w2c)[None], torch.from_numpy(K)[None], (height, width))
+    back, K_back, size = T.load_camera_path(path)
+    assert size == (height, width)
+    assert torch.allclose(back[0], torch.from_numpy(w2c), atol=1e-9 * (1 + max(map(abs, centre))))
+    assert torch.allclose(K_back[0], torch.from_numpy(K), rtol=1e-9)
+    # GL -> CV: the file's camera looks down its -z; ours down +z, at the same world point
+    c2w_gl = np.array(json.loads(path.read_text())["camera_path"][0]["camera_to_world"]).reshape(4, 4)
+    ahead = c2w_gl[:3, 3] - c2w_gl[:3, 2]
+    pix, depth = project(torch.from_numpy(ahead)[None], K_back[0], back[0])
+    assert depth[0].item() == pytest.approx(1.0, rel=1e-6)
+    assert torch.allclose(pix[0], K_back[0, :2, 2], atol=1e-6 * max(height, width))
