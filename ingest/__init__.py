@@ -1,1 +1,36 @@
-"""ingest."""
+"""ingest: photos, videos and dataset files -> posed Scenes.
+
+Conventions of other projects are converted here and only here: every Scene holds OpenCV
+world-to-camera poses and pinhole pixel intrinsics, with per-view near/far where known.
+This package imports ``pointweave`` but never ``pipelines``.
+"""
+
+from __future__ import annotations
+
+import os
+
+from .errors import IngestError
+
+__all__ = ["IngestError", "ingest_any"]
+
+
+def ingest_any(source: str | os.PathLike, out: str | os.PathLike, fmt: str | None = None, sfm=None,
+               video=None, options=None, overwrite: bool = False):
+    """Any supported input -> Scene folder ``out``. ``fmt`` (see :data:`ingest.detect.FORMATS`)
+    defaults to :func:`ingest.detect.detect_format`. Returns ``(Scene, IngestReport)``."""
+    from .detect import FORMATS, detect_format
+
+    fmt = fmt or detect_format(source)
+    if fmt not in FORMATS:
+        raise IngestError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if fmt == "photos":
+        from .photos import ingest_photos
+
+        return ingest_photos(source, out, sfm, overwrite=overwrite)
+    if fmt == "video":
+        from .video import ingest_video
+
+        return ingest_video(source, out, video, sfm, overwrite=overwrite)
+    from .formats import get_importer
+
+    return get_importer(fmt)(source, out, options, overwrite=overwrite)

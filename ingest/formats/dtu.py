@@ -1,0 +1,104 @@
+"""DTU as prepared by IDR / NeuS / MVSNet-style loaders: ``cameras.npz`` with ``world_mat_i``
+(the 4x4 projection ``K [R | t]``) and ``scale_mat_i`` (unit sphere -> world), images in ``image/``.
+
+The Scene uses IDR's normalized world (``P = world_mat @ scale_mat``: the object inside the unit
+sphere), so near/far follow from each camera's distance to the origin. P is split into K, R, t
+by an RQ decomposition with the signs fixed so that K has a positive diagonal and R is a rotation.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from pointweave.atomic import check_output
+from pointweave.images import image_size
+
+from ..convert import rigid_w2c
+from ..errors import IngestError
+from ..report import IngestReport
+from ..writer import PosedImage
+from .common import ImportOptions, find_images_dir, finish, sorted_images
+
+__all__ = ["import_dtu", "decompose_projection", "CAMERA_FILES"]
+
+CAMERA_FILES = ("cameras.npz", "cameras_sphere.npz", "cameras_large.npz")
+
+
+def decompose_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(3, 4)`` or ``(4, 4)`` projection (any scale or sign) -> pixel K ``(3, 3)``, w2c ``(4, 4)``.
+
+    Raises ValueError when the left 3x3 block is singular.
+    """
+    P = np.asarray(P, dtype=np.float64)[:3, :4]
+    M = P[:, :3]
+    if abs(np.linalg.det(M)) < 1e-12 * max(1.0, np.abs(M).max()) ** 3:
+        raise ValueError("projection matrix has a singular 3x3 block")
+    K, R = scipy.linalg.rq(M)
+    D = np.diag(np.sign(np.diag(K)))
+    K, R = K @ D, D @ R
+    if np.linalg.det(R) < 0:  # P is only defined up to scale, sign included
+        R, P = -R, -P
+    t = np.linalg.solve(K, P[:, 3])
+    return K / K[2, 2], rigid_w2c(R, t)
+
+
+def _index(key: str) -> int:
+    return int(re.findall(r"\d+", key)[-1])
+
+
+def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: ImportOptions | None = None,
+               overwrite: bool = False) -> tuple:
+    options = options or ImportOptions()
+    check_output(out, overwrite)
+    source = Path(source)
+    if source.is_file():
+        path, root = source, source.parent
+    else:
+        root = source
+        path = next((root / f for f in CAMERA_FILES if (root / f).is_file()), None)
+        if path is None:
+            raise IngestError(f"{root}: no cameras.npz (DTU/IDR format)")
+    report = IngestReport(source=str(path), format="dtu")
+    with report.stage("read"):
+        try:
+            data = dict(np.load(path))
+        except (OSError, ValueError) as err:
+            raise IngestError(f"{path}: cannot read ({err})") from None
+        keys = sorted((k for k in data if k.startswith("world_mat_") and not k.startswith("world_mat_inv")),
+                      key=_index)
+        if not keys:
+            raise IngestError(f"{path}: no world_mat_<i> arrays")
+        folder = find_images_dir(root, options, ("image", "images", "rgb"), "DTU")
+        images = sorted_images(folder)
+        if len(images) != len(keys):
+            raise IngestError(f"{path}: {len(keys)} cameras but {len(images)} images in {folder}")
+        report.images_found = len(images)
+        normalized = all(f"scale_mat_{_index(k)}" in data for k in keys)
+        posed = []
+        for key, image in zip(keys, images, strict=True):
+            i = _index(key)
+            P = data[key].astype(np.float64)
+            if normalized:
+                P = P @ data[f"scale_mat_{i}"].astype(np.float64)
+            try:
+                K, w2c = decompose_projection(P)
+            except ValueError as err:
+                raise IngestError(f"{path}: {key}: {err}") from None
+            h, w = image_size(image)
+            near = far = None
+            if normalized:
+                # The object lies in the unit sphere of this frame.
+                dist = float(np.linalg.norm(w2c[:3, 3]))
+                near, far = max(dist - 1.0, 0.05 * dist), dist + 1.0
+            posed.append(PosedImage(image.name, K, w2c, w, h, source=image, suffix=image.suffix.lower(),
+                                    near=near, far=far))
+    provenance = {"importer": "dtu", "source": str(path), "images": folder.name,
+                  "world": "IDR normalized (world_mat @ scale_mat, object in the unit sphere)" if normalized
+                  else "world_mat frame",
+                  "options": {"working_size": options.working_size}}
+    return finish(posed, out, provenance, report, options, overwrite)

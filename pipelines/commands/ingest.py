@@ -1,0 +1,80 @@
+"""`pointweave ingest`: photos, a video or a dataset folder -> a posed Scene folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+
+HELP = "Turn a photo folder, a video or a dataset (COLMAP, transforms.json, LLFF, ...) into a Scene."
+
+
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy numbers, got {text!r}") from None
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"expected 4 numbers fx,fy,cx,cy, got {len(values)}")
+    return values  # type: ignore[return-value]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from ingest.detect import FORMATS
+
+    parser.add_argument("source", help="folder of photos, a video file, or a dataset folder/file")
+    parser.add_argument("-o", "--output", required=True, help="Scene folder to write")
+    parser.add_argument("--format", choices=FORMATS, default=None, help="input kind (default: detected)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--resolution", type=int, default=None,
+                        help="long side of the written images (default: 1024 for photos/video, source "
+                             "size for datasets)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    sfm = parser.add_argument_group("photos and video (structure from motion)")
+    sfm.add_argument("--max-image-size", type=int, default=1600, help="long side for SfM (default 1600)")
+    sfm.add_argument("--matching", choices=("auto", "exhaustive", "sequential"), default="auto",
+                     help="auto: exhaustive up to 60 photos, sequential for videos and numbered frames")
+    sfm.add_argument("--camera-model", default="SIMPLE_RADIAL",
+                     help="COLMAP camera model to self-calibrate (SIMPLE_RADIAL, PINHOLE, OPENCV, ...)")
+    sfm.add_argument("--intrinsics", type=_intrinsics, default=None, metavar="FX,FY,CX,CY",
+                     help="known pinhole intrinsics in pixels of the input photos (held fixed)")
+    sfm.add_argument("--camera-per-image", action="store_true", help="never share intrinsics between photos")
+    sfm.add_argument("--seed", type=int, default=0)
+    sfm.add_argument("--verbose-colmap", action="store_true", help="show COLMAP's own log")
+    vid = parser.add_argument_group("video")
+    vid.add_argument("--max-frames", type=int, default=60, help="keep at most this many frames (default 60)")
+    vid.add_argument("--blur-fraction", type=float, default=0.5,
+                     help="drop frames less sharp than this fraction of the median (default 0.5)")
+    vid.add_argument("--frame-stride", type=int, default=1, help="consider every k-th frame")
+    data = parser.add_argument_group("datasets")
+    data.add_argument("--images", default=None, help="image sub-folder to use (e.g. images_4)")
+    data.add_argument("--scene", default=None, help="RealEstate10K: scene key to import (default: all)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ingest import ingest_any
+    from ingest.formats import ImportOptions
+    from ingest.photos import SfMConfig
+    from ingest.video import VideoConfig
+
+    progress = not args.quiet
+    sfm = SfMConfig(max_image_size=args.max_image_size, matching=args.matching, camera_model=args.camera_model,
+                    intrinsics=args.intrinsics, camera_per_image=args.camera_per_image, seed=args.seed,
+                    progress=progress, verbose=args.verbose_colmap,
+                    **({"working_size": args.resolution} if args.resolution else {}))
+    video = VideoConfig(max_frames=args.max_frames, blur_fraction=args.blur_fraction, stride=args.frame_stride)
+    options = ImportOptions(working_size=args.resolution, images=args.images, scene=args.scene, progress=progress)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, *a, **k: print(f"pointweave ingest: warning: {message}",
+                                                              file=sys.stderr)
+        scene, report = ingest_any(args.source, args.output, args.format, sfm=sfm, video=video, options=options,
+                                   overwrite=args.overwrite)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=1))
+    else:
+        print(report.format_text())
+        print(f"wrote {len(scene)} views to {args.output}")
+    return 0
