@@ -344,7 +344,8 @@ def classify_layout(w2c, object_min_angle: float = 45.0, forward_max_angle: floa
     """``"object"``, ``"forward"`` or ``"walk"`` from the camera layout ``(N, 4, 4)``.
 
     - object: the optical axes span at least ``object_min_angle`` degrees (largest pairwise
-      angle) and their look-at point lies in front of every camera (cameras around a thing).
+      angle) and their look-at point lies in front of every camera, close to the axes (median
+      off-axis distance under 0.3 of the depth): cameras around a thing.
     - forward: every axis within ``forward_max_angle`` of the mean and the cameras spread
       sideways more than along the view (LLFF-style handheld captures).
     - walk: anything else (the camera travels through the scene).
@@ -357,7 +358,10 @@ def classify_layout(w2c, object_min_angle: float = 45.0, forward_max_angle: floa
     pairwise = np.degrees(np.arccos(np.clip(d @ d.T, -1.0, 1.0))).max()
     if pairwise >= object_min_angle:
         x = _np(look_at_point(w2c))
-        if np.all(np.einsum("ni,ni->n", x - C, d) > 0):
+        along = np.einsum("ni,ni->n", x - C, d)
+        off_axis = np.linalg.norm((x - C) - along[:, None] * d, axis=-1)
+        # the axes must really meet there, not just pass near it (a walk round a block)
+        if np.all(along > 0) and np.median(off_axis / along) < 0.3:
             return "object"
     C_avg, fwd, up = _mean_frame(w2c)
     from_mean = np.degrees(np.arccos(np.clip(d @ fwd, -1.0, 1.0))).max()

@@ -198,6 +198,17 @@ def test_layout_classification_and_auto():
     assert T.classify_layout(ring_cameras(5, arc=math.pi / 2)) == "object"
     assert T.classify_layout(forward_cameras()) == "forward"
     assert T.classify_layout(walk_cameras()) == "walk"
+    # a walk round a block, looking ahead and 30° inwards: the axes span 180° and their
+    # least-squares point (the block's centre) is in front of every camera, but no camera
+    # looks at it
+    ang = np.linspace(0, 2 * math.pi, 10, endpoint=False)
+    eyes = np.stack([3 * np.cos(ang), 3 * np.sin(ang), np.ones(10)], -1)
+    tangent = np.stack([-np.sin(ang), np.cos(ang), np.zeros(10)], -1)
+    inward = -eyes * [1, 1, 0] / 3
+    street = T.look_at_w2c(eyes, eyes + math.cos(math.radians(30)) * tangent + 0.5 * inward, UP)
+    x = T.look_at_point(street)
+    assert ((x - camera_centers(street)) * street[:, 2, :3]).sum(-1).min() > 0
+    assert T.classify_layout(street) == "walk"
     w2c, K, layout = T.auto_trajectory(ring_cameras(12), K0, 30)
     assert layout == "object" and w2c.shape == (30, 4, 4)
     _, _, layout = T.auto_trajectory(forward_cameras(), K0, 30)
