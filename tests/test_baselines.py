@@ -6,6 +6,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from pipelines.baselines import camera_distance, fill_holes, forward_splat, nearest_view
@@ -168,3 +170,32 @@ def test_camera_distance_definition():
     a, b = pose((0, 0, 0)), pose((3.0, 4.0, 0.0), (0, 0, 0.5))
     assert camera_distance(a, b).item() == pytest.approx(5.0 + 0.5)
     assert camera_distance(a, b, rotation_weight=2.0, length_scale=5.0).item() == pytest.approx(1.0 + 1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), log_depth_range=st.sampled_from([(-2.0, 2.0), (0.0, 1e-6), (3.0, 6.0)]),
+       shift=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3))
+def test_zbuffer_matches_brute_force(seed, log_depth_range, shift):
+    """Every covered target pixel holds the colour of the nearest point that lands in it."""
+    gen = torch.Generator().manual_seed(seed)
+    h = w = 8
+    lo, hi = log_depth_range
+    depth = 10 ** (lo + (hi - lo) * torch.rand(1, 2, h, w, generator=gen, dtype=torch.float64))
+    images = torch.rand(1, 2, 3, h, w, generator=gen, dtype=torch.float64)
+    K_small = torch.tensor([[6.0, 0, 4], [0, 6.0, 4], [0, 0, 1]], dtype=torch.float64)
+    ctx = Cameras(K_small.expand(1, 2, 3, 3), torch.stack([pose(), pose((0.05, 0.02, 0))]).unsqueeze(0), h, w)
+    tgt = Cameras(K_small.expand(1, 1, 3, 3), pose(tuple(shift), (0.02, -0.03, 0.01)).expand(1, 1, 4, 4), h, w)
+    out, cover, zbuf = forward_splat(ctx, images, depth, tgt)
+    points = ctx.unproject(depth).reshape(-1, 3)
+    colours = images.permute(0, 1, 3, 4, 2).reshape(-1, 3)
+    pix, z = tgt[0, 0].project(points)
+    best: dict[tuple[int, int], tuple[float, int]] = {}
+    for i in range(len(points)):
+        u, v = math.floor(pix[i, 0].item()), math.floor(pix[i, 1].item())
+        if z[i] > 0 and 0 <= u < w and 0 <= v < h:
+            key = (float(z[i].to(torch.float32)), i)
+            best[(v, u)] = min(best.get((v, u), key), key)
+    assert cover[0, 0].sum().item() == len(best)
+    for (v, u), (zmin, i) in best.items():
+        assert cover[0, 0, v, u] and torch.equal(out[0, 0, :, v, u], colours[i])
+        assert zbuf[0, 0, v, u].item() == pytest.approx(zmin, rel=1e-6)

@@ -181,3 +181,19 @@ def test_image_metrics_reports_lpips_unavailable_without_model():
     model = LPIPSVGG()  # zero heads: a model that loads nothing scores 0, used here only for plumbing
     assert torch.equal(image_metrics(pred, gt, lpips_model=model)["lpips"], torch.zeros(2))
     assert image_metrics(pred, gt, mask=torch.ones(2, 16, 16, dtype=torch.bool), lpips_model=model)["lpips"] is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.0, 1e-6, 1e-2, 1.0, 10.0]))
+def test_psnr_properties(seed, scale):
+    gen = torch.Generator().manual_seed(seed)
+    gt = torch.rand(2, 3, 6, 7, generator=gen)
+    pred = gt + scale * torch.randn(2, 3, 6, 7, generator=gen)
+    out = psnr(pred, gt)
+    assert out.shape == (2,) and not torch.isnan(out).any()
+    assert (out >= 0).all()  # clipped to [0, 1], the MSE is at most 1
+    assert torch.equal(out, psnr(gt, pred))  # symmetric
+    mse = ((pred.clamp(0, 1).double() - gt.double()) ** 2).mean((1, 2, 3))
+    finite = mse > 0
+    assert torch.allclose(out[finite], -10 * torch.log10(mse[finite]))
+    assert torch.isinf(out[~finite]).all()
