@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import imageio_ffmpeg
 import numpy as np
 import pytest
@@ -50,13 +52,16 @@ def test_odd_sizes_are_made_even(tmp_path, even, size):
     assert (info["height"], info["width"]) == size and info["frames"] == 3
 
 
-def test_keyboard_interrupt_mid_write_leaves_nothing(tmp_path):
+@pytest.mark.parametrize("how", ["raise", "sigint"])
+def test_keyboard_interrupt_mid_write_leaves_nothing(tmp_path, how):
     out = tmp_path / "interrupted.mp4"
     with pytest.raises(KeyboardInterrupt):
         with VideoWriter(out) as video:
             for i in range(10):
                 video.write(gradient_frame(i, 32, 32))
                 if i == 4:
+                    if how == "sigint":  # a real Ctrl-C: Python's handler raises KeyboardInterrupt
+                        signal.raise_signal(signal.SIGINT)
                     raise KeyboardInterrupt
     assert leftovers(tmp_path) == []
 
