@@ -43,7 +43,7 @@ __all__ = ["ProceduralConfig", "Sample", "REGIMES", "generate_sample", "write_ph
 
 REGIMES = ("walk", "orbit", "turntable", "forward")
 _ATLAS_GRID = 4  # up to 16 distinct textures per sample
-_RAY_CHUNK = 8192
+_RAY_CHUNK = 16384
 _NO_PHOTOMETRIC = PhotometricConfig(0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0)
 
 
@@ -140,8 +140,11 @@ class _SceneBuilder:
     """Collects primitives and materials; picks textures from the bank into a per-sample atlas."""
 
     def __init__(self, rng: np.random.Generator, bank: TextureBank, specular_probability: float,
-                 kind_weights: dict[str, float] | None = None) -> None:
+                 kind_weights: dict[str, float] | None = None, scale_boost: float = 1.0,
+                 kind_bias: dict[str, float] | None = None) -> None:
         self.rng = rng
+        self.scale_boost = scale_boost
+        self.kind_bias = kind_bias or {}
         self.bank = bank
         self.specular_probability = specular_probability
         self.kind_weights = kind_weights or {"photo": 0.35, "text": 0.15, "pattern": 0.25, "noise": 0.25}
@@ -154,8 +157,10 @@ class _SceneBuilder:
     def material(self, kinds: dict[str, float] | None = None, scale: tuple[float, float] = (0.3, 2.0),
                  specular: bool | None = None) -> int:
         rng = self.rng
-        weights = kinds or self.kind_weights
-        names = [k for k in weights if len(self.bank.of_kind(k))]
+        weights = {k: w * self.kind_bias.get(k, 1.0) for k, w in (kinds or self.kind_weights).items()}
+        if sum(weights.values()) <= 0:
+            weights = self.kind_weights
+        names = [k for k in weights if len(self.bank.of_kind(k)) and weights[k] > 0]
         probs = np.array([weights[k] for k in names], float)
         kind = names[rng.choice(len(names), p=probs / probs.sum())]
         if len(self.slots) < _ATLAS_GRID ** 2:
@@ -171,7 +176,8 @@ class _SceneBuilder:
         if specular is None:
             specular = rng.random() < self.specular_probability
         self.materials.append({
-            "tex": slot, "uv_scale": math.exp(rng.uniform(math.log(scale[0]), math.log(scale[1]))),
+            "tex": slot,
+            "uv_scale": self.scale_boost * math.exp(rng.uniform(math.log(scale[0]), math.log(scale[1]))),
             "uv_offset": rng.random(2), "uv_angle": rng.uniform(0, 2 * math.pi) if rng.random() < 0.3 else 0.0,
             "colour": colour, "specular": rng.uniform(0.1, 0.6) if specular else 0.0,
             "shininess": math.exp(rng.uniform(math.log(8), math.log(200)))})
@@ -535,8 +541,9 @@ def _render_view(rig: _Rig, prims: Primitives, mats: Materials, atlas: Tensor, l
     uu = u.reshape(-1)[None, :].expand(height * ss, width * ss)
     centre_v = (torch.arange(height, dtype=torch.float32) + 0.5)[:, None].expand(height, width)
     centre_u = (torch.arange(width, dtype=torch.float32) + 0.5)[None, :].expand(height, width)
-    pix = torch.cat([torch.stack([uu.reshape(-1), vv.reshape(-1)], -1),
-                     torch.stack([centre_u.reshape(-1), centre_v.reshape(-1)], -1)])
+    pix = torch.stack([uu.reshape(-1), vv.reshape(-1)], -1)
+    if ss % 2 == 0:  # no subsample sits on the pixel centre: cast the centres for the GT depth too
+        pix = torch.cat([pix, torch.stack([centre_u.reshape(-1), centre_v.reshape(-1)], -1)])
     # Camera-frame directions with z = 1, so the hit parameter is z-depth.
     cam = torch.cat([(pix - Kt[:2, 2]) / torch.stack([Kt[0, 0], Kt[1, 1]]), torch.ones(len(pix), 1)], -1)
     cam[:, 0] -= cam[:, 1] * Kt[0, 1] / Kt[0, 0]
@@ -558,7 +565,10 @@ def _render_view(rig: _Rig, prims: Primitives, mats: Materials, atlas: Tensor, l
     colour = torch.cat(colours)[:n_sub]
     hits_t = torch.cat(t_all)
     image = colour.reshape(height, ss, width, ss, 3).mean(dim=(1, 3))
-    t_centre = hits_t[n_sub:].reshape(height, width)
+    if ss % 2 == 0:
+        t_centre = hits_t[n_sub:].reshape(height, width)
+    else:
+        t_centre = hits_t.reshape(height, ss, width, ss)[:, ss // 2, :, ss // 2]
     mask = torch.isfinite(t_centre)
     depth = torch.where(mask, t_centre, torch.zeros_like(t_centre))
     return image.numpy(), depth.numpy(), mask.numpy()
@@ -652,9 +662,11 @@ def generate_sample(seed: int, cfg: ProceduralConfig | None = None) -> Sample:
 def _photo_rig(rng: np.random.Generator, num_photos: int, size: tuple[int, int]) -> tuple[_Rig, np.ndarray]:
     """A furnished, richly textured room seen along a smooth arc around its middle (good for SfM:
     every photo overlaps its neighbours and nothing repeats)."""
-    bank = texture_bank(0)
-    rich = {"photo": 0.5, "text": 0.2, "noise": 0.3}  # no periodic patterns: they confuse matching
-    sb = _SceneBuilder(rng, bank, specular_probability=0.1, kind_weights=rich)
+    # Large, detailed, non-repeating textures: periodic patterns and tiling confuse matching.
+    bank = texture_bank(0, size=512, per_kind=(12, 4, 0, 4))
+    rich = {"photo": 0.7, "text": 0.25, "noise": 0.05}
+    sb = _SceneBuilder(rng, bank, specular_probability=0.1, kind_weights=rich, scale_boost=1.5,
+                       kind_bias={"photo": 3.0, "text": 1.5, "noise": 0.1, "pattern": 0.0})
     dims = np.array([rng.uniform(6, 8), rng.uniform(2.8, 3.4), rng.uniform(6, 8)])
     focus = np.array([dims[0] / 2, 0.9, dims[2] / 2])
     radius = min(dims[0], dims[2]) / 2 - 1.0
@@ -681,7 +693,7 @@ def write_photo_folder(seed: int, out_dir: str | os.PathLike, num_photos: int = 
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD340]))
     rig, Ks = _photo_rig(rng, num_photos, size)
-    cfg = ProceduralConfig(size=size, supersample=2)
+    cfg = ProceduralConfig(size=size, supersample=1)  # photo-sized renders: aliasing is mild, 4x cheaper
     mild = PhotometricConfig(exposure_sigma=0.05, white_balance_sigma=0.01, vignette_max=0.15,
                              blur_sigma_max=0.0, noise_max=0.005, jpeg_quality=None)
     images, _ = _render_rig(rng, rig, cfg, Ks, mild)

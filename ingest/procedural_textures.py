@@ -205,7 +205,8 @@ def build_texture_bank(seed: int = 0, per_kind: tuple[int, int, int, int] = (64,
     return TextureBank(stacked, torch.tensor(kinds))
 
 
-@functools.lru_cache(maxsize=2)
-def texture_bank(seed: int = 0) -> TextureBank:
-    """The per-process cached bank (built in about a second on first use)."""
-    return build_texture_bank(seed)
+@functools.lru_cache(maxsize=4)
+def texture_bank(seed: int = 0, size: int = TEXTURE_SIZE,
+                 per_kind: tuple[int, int, int, int] = (64, 24, 32, 24)) -> TextureBank:
+    """The per-process cached bank (built in a few seconds on first use)."""
+    return build_texture_bank(seed, per_kind, size)
