@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MIN_RATIO = 1.05
+
 __all__ = ["NearFarConfig", "near_far_from_depths", "point_depths", "near_far_for_views"]
 
 
@@ -30,8 +32,9 @@ class NearFarConfig:
 def near_far_from_depths(depths: np.ndarray, config: NearFarConfig | None = None) -> tuple[float, float] | None:
     """``(N,)`` z-depths -> ``(near, far)`` with ``0 < near < far``, or None with no positive depth.
 
-    Depths ``<= 0`` (behind the camera) or non-finite are ignored. ``far/near`` is at least
-    ``(1 + margin)^2`` even when all points lie at one depth.
+    Depths ``<= 0`` (behind the camera) or non-finite are ignored. ``near`` is at most the ``low``
+    percentile and ``far`` at least the ``high`` one; ``far / near >= MIN_RATIO`` even when all
+    points lie at one depth.
     """
     config = config or NearFarConfig()
     depths = np.asarray(depths, dtype=np.float64).reshape(-1)
@@ -41,9 +44,12 @@ def near_far_from_depths(depths: np.ndarray, config: NearFarConfig | None = None
     lo, hi = np.percentile(depths, [config.low, config.high])
     near = lo / (1.0 + config.margin)
     far = hi * (1.0 + config.margin)
-    # Tiny positive depths (points on the lens) would make near ~ 0 and waste every candidate
-    # near the camera; a floor relative to far keeps the candidates usable.
-    near = max(near, far * 1e-4)
+    # Tiny positive depths (points on the lens) would put near ~ 0 and waste the candidates close
+    # to the camera; the floor never rises above the robust low percentile itself.
+    near = max(near, min(far * 1e-4, lo))
+    if far < near * MIN_RATIO:  # every point at one depth: keep a usable slab around it
+        centre = np.sqrt(near * far)
+        near, far = centre / np.sqrt(MIN_RATIO), centre * np.sqrt(MIN_RATIO)
     return float(near), float(far)
 
 

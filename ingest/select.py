@@ -50,7 +50,8 @@ def _fallback_depth(centers: np.ndarray, axes: np.ndarray) -> np.ndarray:
 
 def overlap_matrix(scene: Scene, grid: int = 12) -> np.ndarray:
     """``(N, N)`` symmetric overlap in [0, 1]: the mean over both directions of the fraction of a
-    ``grid x grid`` pixel sample of view i (at 3 depths between its near and far) seen by view j."""
+    ``grid x grid`` pixel sample of view i (at 3 depths between its near and far) seen by view j,
+    times the cosine between the viewing directions (0 beyond 90°)."""
     w2c = scene.w2c_array()
     K = scene.K_array()
     centers, axes = _centers_axes(w2c)
@@ -80,7 +81,10 @@ def overlap_matrix(scene: Scene, grid: int = 12) -> np.ndarray:
                 uj, vj = uvw[:, 0] / z, uvw[:, 1] / z
             inside = (z > 1e-9) & (uj >= 0) & (uj <= other.width) & (vj >= 0) & (vj <= other.height)
             frac[i, j] = float(inside.mean())
-    return 0.5 * (frac + frac.T)
+    # The same 3D region seen from opposite sides is different surface (the frustum test has no
+    # occlusion), so overlap fades with the angle between the viewing directions.
+    facing = np.clip(axes @ axes.T, 0.0, 1.0)
+    return 0.5 * (frac + frac.T) * facing
 
 
 def select_context(scene: Scene, num_views: int, overlap: np.ndarray | None = None) -> list[int]:

@@ -19,9 +19,8 @@ import torch
 from PIL import Image
 
 from pointweave.atomic import atomic_dir, check_output
-from pointweave.scene import Scene
+from pointweave.scene import Scene, SceneError, validate_pose
 
-from ..convert import rigid_w2c
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage, write_scene
@@ -95,10 +94,12 @@ def example_to_posed(example: dict, where: str) -> list[PosedImage]:
             raise IngestError(f"{where}: frame {i}: image bytes are not a readable image") from None
         fx, fy, cx, cy = row[:4]
         K = np.array([[fx * w, 0.0, cx * w], [0.0, fy * h, cy * h], [0.0, 0.0, 1.0]])
-        w2c34 = row[6:].reshape(3, 4)
-        w2c = rigid_w2c(w2c34[:, :3], w2c34[:, 3])
-        if np.abs(w2c[:3, :3] - w2c34[:, :3]).max() > 1e-4:
-            raise IngestError(f"{where}: frame {i}: the 3x3 part of the w2c is not a rotation")
+        w2c = np.eye(4)
+        w2c[:3] = row[6:].reshape(3, 4)  # kept bit-exact (float32 -> float64), not re-orthonormalized
+        try:
+            validate_pose(w2c, f"{where}: frame {i}")
+        except SceneError as err:
+            raise IngestError(str(err)) from None
         name = f"{int(timestamps[i])}" if timestamps is not None else f"{i:05d}"
         posed.append(PosedImage(name, K, w2c, w, h, encoded=data, suffix=_suffix(data)))
     return posed
