@@ -135,7 +135,8 @@ def test_transforms_json_blender_style_camera_angle(tmp_path):
     c2w = np.eye(4)
     c2w[:3, 3] = [0, 0, 4]  # OpenGL camera at z=4 looking down -z towards the origin
     (tmp_path / "transforms.json").write_text(json.dumps(
-        {"camera_angle_x": 2 * np.arctan(30 / 50), "frames": [{"file_path": "./r_0", "transform_matrix": c2w.tolist()}]}))
+        {"camera_angle_x": 2 * np.arctan(30 / 50),
+         "frames": [{"file_path": "./r_0", "transform_matrix": c2w.tolist()}]}))
     scene, _ = import_transforms_json(tmp_path, tmp_path / "out", QUIET)
     view = scene.views[0]
     np.testing.assert_allclose(view.K, [[50, 0, 30], [0, 50, 20], [0, 0, 1]], atol=1e-9)
