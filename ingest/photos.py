@@ -489,6 +489,7 @@ def ingest_photos(folder: str | os.PathLike, out: str | os.PathLike, config: SfM
                   overwrite: bool = False) -> tuple[Scene, IngestReport]:
     """``pointweave ingest PHOTOS_DIR -o SCENE_DIR``: a photo folder -> Scene (see module docstring)."""
     folder = Path(folder)
+    check_output(out, overwrite)  # refuse before minutes of work, not after
     images, ignored = scan_images(folder)
     report = IngestReport(source=str(folder), format="photos")
     for path in ignored:

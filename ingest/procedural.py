@@ -20,8 +20,10 @@ pure function of the seed.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -307,7 +309,7 @@ def _room(sb: _SceneBuilder, dims: np.ndarray, keep_clear: list[tuple[np.ndarray
                     leg = base + rot @ np.array([sx * (hx - 0.04), 0, sz * (hz - 0.04)])
                     sb.box(leg + [0, (h - 0.04) / 2, 0], [0.025, (h - 0.04) / 2, 0.025], rot, mats=legs)
             if rng.random() < 0.5:
-                r = rng.uniform(0.05, min(hx, hz) * 0.6)
+                r = rng.uniform(0.5, 1.0) * max(min(hx, hz) * 0.6, 0.05)
                 sb.sphere(base + [0, h + r, 0], r)
         elif kind == "column":
             h = rng.uniform(0.5, dims[1])
@@ -624,11 +626,28 @@ def _render_rig(rng, rig: _Rig, cfg: ProceduralConfig, Ks: np.ndarray, photometr
     return images.astype(np.float32), np.stack(depths)
 
 
+@contextlib.contextmanager
+def _single_thread() -> Iterator[None]:
+    """Run torch single-threaded: the ray caster issues many small ops, and two OpenMP threads
+    make each of them slower as soon as another process competes for the cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def generate_sample(seed: int, cfg: ProceduralConfig | None = None) -> Sample:
     """Render one multi-view sample; a pure function of ``seed`` and ``cfg``.
 
     Returns a :class:`Sample` with ``num_context + num_target`` views in capture order.
     """
+    with _single_thread():
+        return _generate_sample(seed, cfg)
+
+
+def _generate_sample(seed: int, cfg: ProceduralConfig | None) -> Sample:
     cfg = cfg or ProceduralConfig()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
     H, W = cfg.size
@@ -696,7 +715,8 @@ def write_photo_folder(seed: int, out_dir: str | os.PathLike, num_photos: int = 
     cfg = ProceduralConfig(size=size, supersample=1)  # photo-sized renders: aliasing is mild, 4x cheaper
     mild = PhotometricConfig(exposure_sigma=0.05, white_balance_sigma=0.01, vignette_max=0.15,
                              blur_sigma_max=0.0, noise_max=0.005, jpeg_quality=None)
-    images, _ = _render_rig(rng, rig, cfg, Ks, mild)
+    with _single_thread():
+        images, _ = _render_rig(rng, rig, cfg, Ks, mild)
     out_dir = Path(out_dir)
     paths = []
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
