@@ -1,0 +1,72 @@
+"""Arguments shared by `flythrough`, `export-ply` and `render`: the model, the device, the scene."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def size_type(text: str) -> tuple[int, int]:
+    """argparse type for ``WxH`` → ``(H, W)``."""
+    from pipelines.flythrough import FlythroughError, parse_size
+
+    try:
+        return parse_size(text)
+    except FlythroughError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("model")
+    group.add_argument("--preset", default=None, help="model preset (default: the checkpoint's, else cpu)")
+    group.add_argument("--checkpoint", default=None,
+                       help="weights from `pointweave train` (default: pointweave/weights/<preset>.pt when shipped)")
+    group.add_argument("--untrained", action="store_true",
+                       help="no trained weights yet: run with seeded random weights (plumbing check only)")
+    group.add_argument("--seed", type=int, default=0, help="seed of the --untrained random weights")
+    group.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+
+
+def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="a photo folder, a video file, a dataset folder or a Scene folder")
+    group = parser.add_argument_group("scene")
+    group.add_argument("--context", type=int, default=None, metavar="N",
+                       help="context views to encode (2-8; default: 4 around an object, 3 forward-facing)")
+    group.add_argument("--encode-size", type=size_type, default=None, metavar="WxH",
+                       help="size the context views are encoded at (default: long side 256)")
+    group.add_argument("--scene-dir", default=None,
+                       help="where an ingested Scene is written (default: <output stem>_scene beside the output)")
+    group.add_argument("--reingest", action="store_true", help="ingest again even if --scene-dir holds this input")
+
+
+def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 120) -> None:
+    group = parser.add_argument_group("video")
+    group.add_argument("--trajectory", default="auto",
+                       help="auto, interpolate, orbit, spiral, or a camera_path.json / cameras.json (input world)")
+    group.add_argument("--frames", type=int, default=default_frames, help=f"frames (default {default_frames})")
+    group.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    group.add_argument("--size", type=size_type, default=None, metavar="WxH",
+                       help="video size (default: the encode size)")
+    group.add_argument("--K", type=int, default=None, help="candidate points per ray (default: the preset's, 20)")
+    group.add_argument("--chunk", type=int, default=None, help="pixels per render chunk (default: from the budget)")
+    group.add_argument("--memory-budget", type=float, default=1024.0, metavar="MB",
+                       help="memory the per-pixel render stages may hold (default 1024 MB)")
+    group.add_argument("--contact-frames", type=int, default=8, help="frames on the contact sheet (default 8)")
+    group.add_argument("--crf", type=int, default=18, help="x264 quality, lower is better (default 18)")
+
+
+def config_from_args(args: argparse.Namespace):
+    """A :class:`pipelines.flythrough.FlythroughConfig` from whatever of these flags ``args`` has."""
+    from pipelines.flythrough import FlythroughConfig
+
+    names = {
+        "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",
+        "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
+        "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
+        "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
+        "overwrite": "overwrite", "seed": "seed",
+    }
+    kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
+    kwargs["progress"] = not getattr(args, "quiet", False)
+    if getattr(args, "ply", None):
+        kwargs["ply"] = args.ply
+    return FlythroughConfig(**kwargs)

@@ -1,0 +1,109 @@
+"""Build a PointWeave model with weights: a checkpoint, the shipped one, or (asked for) random.
+
+Shipped weights live at ``pointweave/weights/<preset>.pt`` (written by the training pipeline with
+:func:`pointweave.checkpoint.save_checkpoint`). Until one is shipped, callers must pass a
+checkpoint or ask for ``allow_untrained=True``, which builds random weights and warns once
+per process: an untrained model renders plumbing-correct but meaningless images.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from .checkpoint import dataclass_from_dict, load_checkpoint
+from .errors import CheckpointError, PointWeaveError
+from .presets import ModelConfig, get_preset
+
+__all__ = ["load_model", "ModelInfo", "shipped_weights_path", "DEFAULT_PRESET", "WEIGHTS_DIR"]
+
+DEFAULT_PRESET = "cpu"
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+_warned_untrained = False
+
+
+@dataclass
+class ModelInfo:
+    """Where a model's weights came from.
+
+    Attributes:
+        preset: preset name.
+        checkpoint: the checkpoint file read, or None for random weights.
+        trained: False for ``allow_untrained`` random weights.
+        config: the model's :class:`ModelConfig`.
+    """
+
+    preset: str
+    checkpoint: str | None
+    trained: bool
+    config: ModelConfig
+
+    def to_dict(self) -> dict:
+        return {"preset": self.preset, "checkpoint": self.checkpoint, "trained": self.trained}
+
+
+def shipped_weights_path(preset: str) -> Path:
+    """``pointweave/weights/<preset>.pt`` (it may not exist)."""
+    return WEIGHTS_DIR / f"{preset}.pt"
+
+
+def _warn_untrained(preset: str) -> None:
+    global _warned_untrained
+    if _warned_untrained:
+        return
+    _warned_untrained = True
+    warnings.warn(f"UNTRAINED MODEL: no checkpoint for preset {preset!r}; using random weights. The output shows "
+                  "that the pipeline runs, not what PointWeave renders. Pass --checkpoint PATH for real results.",
+                  UserWarning, stacklevel=3)
+
+
+def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None = None,
+               device: str | torch.device = "cpu", allow_untrained: bool = False,
+               seed: int = 0):
+    """A PointWeave in eval mode on ``device``, and its :class:`ModelInfo`.
+
+    Args:
+        preset: preset name; with a checkpoint, defaults to (and must match) the checkpoint's.
+        checkpoint: a file from :func:`~pointweave.checkpoint.save_checkpoint`; default: the shipped
+            ``pointweave/weights/<preset>.pt``.
+        allow_untrained: when no checkpoint is given and none is shipped, build random weights
+            (seeded with ``seed``, so runs are reproducible) instead of raising; warns once.
+    Raises:
+        CheckpointError / PointWeaveError: one line naming the file and the fix.
+    """
+    from .model import PointWeave
+
+    if checkpoint is None:
+        shipped = shipped_weights_path(preset or DEFAULT_PRESET)
+        if shipped.is_file():
+            checkpoint = shipped
+        elif not allow_untrained:
+            raise PointWeaveError(
+                f"no trained weights for preset {preset or DEFAULT_PRESET!r}: {shipped} is not shipped yet; pass "
+                "--checkpoint PATH (from `pointweave train`), or --untrained to run the pipeline with random weights")
+    if checkpoint is None:
+        name = preset or DEFAULT_PRESET
+        cfg = get_preset(name)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            model = PointWeave(cfg)
+        _warn_untrained(name)
+        return model.to(device).eval(), ModelInfo(name, None, False, cfg)
+
+    payload = load_checkpoint(checkpoint, expected_preset=preset, map_location="cpu")
+    try:
+        cfg = dataclass_from_dict(ModelConfig, payload["model_config"])
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{checkpoint}: its model_config does not fit this PointWeave ({err}); retrain or "
+                              "use a checkpoint from this version") from None
+    model = PointWeave(cfg)
+    try:
+        model.load_state_dict(payload["model"], strict=True)
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[0][:160]
+        raise CheckpointError(f"{checkpoint}: weights do not fit preset {payload['preset']!r} ({first})") from None
+    return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg)
