@@ -210,9 +210,38 @@ def _subsample_keys(n: int, frames: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n - 1, keep)).astype(np.int64))
 
 
+def read_trajectory_file(spec: str | os.PathLike, size: tuple[int, int] | None, similarity: Similarity
+                         ) -> tuple[Tensor, Tensor, tuple[int, int]]:
+    """A nerfstudio ``camera_path.json`` or a ``pointweave.cameras`` file (input world) → normalized
+    w2c ``(F, 4, 4)``, K ``(F, 3, 3)`` at ``size`` (default: the file's) and that size; one-line
+    errors for anything else."""
+    path = Path(spec)
+    if path.suffix.lower() != ".json":
+        raise FlythroughError(f"unknown trajectory {spec!r}: use one of {', '.join(TRAJECTORY_KINDS)} or a "
+                              "camera_path.json / cameras.json file")
+    if not path.is_file():
+        raise CameraPathError(f"{path}: camera path file not found")
+    try:
+        head = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CameraPathError(f"{path}: not valid JSON ({err}); fix or re-export the file") from None
+    if isinstance(head, dict) and head.get("schema") == "pointweave.cameras":
+        w2c, K, file_size, frame = load_cameras_json(path)
+        if frame == "world":
+            w2c = similarity.w2c_to_normalized(w2c)
+        out_size = size or file_size
+        K = torch.from_numpy(np.stack([fit_intrinsics(k.numpy(), *file_size, *out_size) for k in K]))
+    elif isinstance(head, dict) and "camera_path" in head:
+        w2c, K, out_size = load_camera_path(path, image_size=size, similarity=similarity)
+    else:
+        raise CameraPathError(f"{path}: unknown trajectory format: expected a nerfstudio camera_path.json "
+                              "('camera_path' list) or a pointweave.cameras file ('schema')")
+    return w2c, K, out_size
+
+
 def trajectory_cameras(spec: str, key_w2c: Tensor, key_K: Tensor, frames: int, size: tuple[int, int],
-                       similarity: Similarity, near: float | None = None, far: float | None = None
-                       ) -> tuple[Tensor, Tensor, tuple[int, int], str]:
+                       similarity: Similarity, near: float | None = None, far: float | None = None,
+                       file_size: tuple[int, int] | None = None) -> tuple[Tensor, Tensor, tuple[int, int], str]:
     """The fly-through's cameras in the normalized frame.
 
     Args:
@@ -221,8 +250,9 @@ def trajectory_cameras(spec: str, key_w2c: Tensor, key_K: Tensor, frames: int, s
         key_w2c, key_K: ``(N, 4, 4)``, ``(N, 3, 3)`` key cameras (normalized frame, capture order,
             intrinsics at ``size``).
         frames: frame count for the generated kinds.
-        size: ``(H, W)`` of the output (a file's cameras are refitted to it).
+        size: ``(H, W)`` of the generated kinds' output.
         similarity: world → normalized, for files.
+        file_size: ``(H, W)`` a file's cameras are refitted to (default: the file's own size).
     Returns:
         w2c ``(F, 4, 4)``, K ``(F, 3, 3)`` (float64), the output size and the kind used.
     """
@@ -245,28 +275,8 @@ def trajectory_cameras(spec: str, key_w2c: Tensor, key_K: Tensor, frames: int, s
         spec = kind if spec == kind else f"{spec}:{kind}"
         out_size = size
     else:
-        path = Path(spec)
-        if path.suffix.lower() != ".json":
-            raise FlythroughError(f"unknown trajectory {spec!r}: use one of {', '.join(TRAJECTORY_KINDS)} or a "
-                                  "camera_path.json / cameras.json file")
-        if not path.is_file():
-            raise CameraPathError(f"{path}: camera path file not found")
-        try:
-            head = json.loads(path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise CameraPathError(f"{path}: not valid JSON ({err}); fix or re-export the file") from None
-        if isinstance(head, dict) and head.get("schema") == "pointweave.cameras":
-            w2c, K, file_size, frame = load_cameras_json(path)
-            if frame == "world":
-                w2c = similarity.w2c_to_normalized(w2c)
-            K = torch.from_numpy(np.stack([fit_intrinsics(k.numpy(), *file_size, *size) for k in K]))
-            out_size = size
-        elif isinstance(head, dict) and "camera_path" in head:
-            w2c, K, out_size = load_camera_path(path, image_size=size, similarity=similarity)
-        else:
-            raise CameraPathError(f"{path}: unknown trajectory format: expected a nerfstudio camera_path.json "
-                                  "('camera_path' list) or a pointweave.cameras file ('schema')")
-        spec = f"file:{path.name}"
+        w2c, K, out_size = read_trajectory_file(spec, file_size, similarity)
+        spec = f"file:{Path(spec).name}"
     if not (torch.isfinite(w2c).all() and torch.isfinite(K).all()):
         raise CameraPathError(f"trajectory {spec!r} produced non-finite cameras; check the input cameras")
     return w2c, K, out_size, spec
@@ -539,6 +549,8 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     if cfg.trajectory not in TRAJECTORY_KINDS and Path(cfg.trajectory).suffix.lower() != ".json":
         raise FlythroughError(f"unknown trajectory {cfg.trajectory!r}: use one of {', '.join(TRAJECTORY_KINDS)} "
                               "or a camera_path.json / cameras.json file")
+    if cfg.trajectory not in TRAJECTORY_KINDS:  # fail before the slow stages, not after them
+        read_trajectory_file(cfg.trajectory, cfg.size, Similarity.identity())
     stages = new_stages()
     scene_dir = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")
     enc = encode_input(source, cfg, scene_dir, stages)
@@ -547,7 +559,7 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     out_size = cfg.size or enc.encode_size
     key_w2c, key_K = scene_cameras(enc.scene, enc.similarity, out_size)
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
-                                                enc.similarity, near=enc.near, far=enc.far)
+                                                enc.similarity, near=enc.near, far=enc.far, file_size=cfg.size)
     stages["trajectory"] = time.perf_counter() - t0
 
     render_info = render_outputs(enc.model, enc.points, enc.similarity, w2c, K, out_size, video, cfg, stages)
@@ -615,6 +627,8 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
     if cfg.trajectory not in TRAJECTORY_KINDS and Path(cfg.trajectory).suffix.lower() != ".json":
         raise FlythroughError(f"unknown trajectory {cfg.trajectory!r}: use one of {', '.join(TRAJECTORY_KINDS)} "
                               "or a camera_path.json / cameras.json file")
+    if cfg.trajectory not in TRAJECTORY_KINDS:
+        read_trajectory_file(cfg.trajectory, cfg.size, Similarity.identity())
     stages = new_stages()
     t0 = time.perf_counter()
     device = resolve_device(cfg.device)
@@ -637,7 +651,7 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
                                            for k in points.cameras.K[0].cpu()]))
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 info.similarity, near=float(points.near.min()),
-                                                far=float(points.far.max()))
+                                                far=float(points.far.max()), file_size=cfg.size)
     stages["trajectory"] = time.perf_counter() - t0
     render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, video, cfg, stages)
     summary = {

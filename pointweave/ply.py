@@ -323,6 +323,8 @@ def load_ply(path: str | os.PathLike, device: str | torch.device = "cpu",
     dirs = np.concatenate([_take(cloud, f"model_n{a}", path, M) for a in "xyz"], axis=1)
     colors = np.concatenate([_take(cloud, f"color_{c}", path, M) for c in "rgb"], axis=1)
     shown = _take(cloud, "positions", path, M, columns=3).astype(np.float64)
+    shown_dirs = _take(cloud, "normals", path, M, columns=3).astype(np.float64)
+    _take(cloud, "colors", path, M, columns=3)
 
     try:
         similarity = Similarity.from_dict(meta["similarity"])
@@ -337,6 +339,12 @@ def load_ply(path: str | os.PathLike, device: str | torch.device = "cpu",
     if not gap <= _FRAME_CHECK_TOL * scale:
         raise PlyError(f"{path}: x y z disagree with its sidecar's {meta['frame']} transform by {gap:.3g}; the "
                        f"sidecar {sidecar.name} belongs to another export")
+    expect_dirs = torch.from_numpy(dirs.astype(np.float64))
+    if meta["frame"] == "world":
+        expect_dirs = similarity.directions_to_world(expect_dirs)
+    if M and not float((expect_dirs - torch.from_numpy(shown_dirs)).abs().max()) <= 1e-5:
+        raise PlyError(f"{path}: normals disagree with its sidecar's {meta['frame']} transform; the sidecar "
+                       f"{sidecar.name} belongs to another export")
     V = int(meta["num_views"])
     if M and (source_view.min() < 0 or source_view.max() >= V):
         raise PlyError(f"{path}: source_view must lie in [0, {V}), the sidecar's number of views")
