@@ -149,7 +149,8 @@ class _SceneBuilder:
         self.kind_bias = kind_bias or {}
         self.bank = bank
         self.specular_probability = specular_probability
-        self.kind_weights = kind_weights or {"photo": 0.35, "text": 0.15, "pattern": 0.25, "noise": 0.25}
+        self.kind_weights = kind_weights or {"photo": 0.33, "text": 0.14, "pattern": 0.22, "noise": 0.21,
+                                             "plain": 0.1}
         self.slots: list[int] = []
         self.materials: list[dict] = []
         self.boxes: list[tuple] = []
@@ -334,13 +335,62 @@ def _room(sb: _SceneBuilder, dims: np.ndarray, keep_clear: list[tuple[np.ndarray
 
 
 def _object(sb: _SceneBuilder, radius: float) -> float:
-    """A composite object resting on y = 0, inside a sphere of ``radius`` about the y axis; returns
-    its height."""
+    """An object resting on y = 0 within ``radius`` of the y axis; returns its height.
+
+    Styles: a stack of primitives, a temple-like colonnade (steps, a ring of columns, a roof),
+    or a scatter of small objects (DTU-like). A third of objects are one plain, plaster-like
+    material, where shading rather than texture shows the shape.
+    """
     rng = sb.rng
+    mono = sb.material({"plain": 1.0}) if rng.random() < 0.35 else None
+    mat = (lambda: mono) if mono is not None else sb.material
+    style = rng.choice(["stack", "colonnade", "scatter"], p=[0.45, 0.25, 0.3])
+    if style == "colonnade":
+        y = 0.0
+        for step in range(int(rng.integers(1, 4))):
+            h = radius * rng.uniform(0.04, 0.1)
+            s = radius * (0.85 - 0.08 * step)
+            sb.box([0, y + h / 2, 0], [s, h / 2, s * rng.uniform(0.6, 1.0)], mats=mat())
+            y += h
+        n = int(rng.integers(4, 11))
+        ring = radius * rng.uniform(0.45, 0.65)
+        col_h = radius * rng.uniform(0.6, 1.4)
+        col_r = ring * math.sin(math.pi / n) * rng.uniform(0.25, 0.5)
+        side, cap = mat(), mat()
+        phase = rng.uniform(0, 2 * math.pi)
+        for k in range(n):
+            a = phase + 2 * math.pi * k / n
+            sb.cylinder([ring * math.cos(a), y + col_h / 2, ring * math.sin(a)], col_r, col_h / 2, side=side, cap=cap)
+        y += col_h
+        roof = radius * rng.uniform(0.05, 0.12)
+        sb.box([0, y + roof / 2, 0], [ring + 2 * col_r, roof / 2, ring + 2 * col_r], _rot_y(phase), mats=mat())
+        y += roof
+        if rng.random() < 0.5:
+            dome = ring * rng.uniform(0.4, 0.8)
+            sb.sphere([0, y, 0], dome, mat())
+            y += dome
+        return y
+    if style == "scatter":
+        height = 0.0
+        for _ in range(int(rng.integers(3, 8))):
+            r = radius * rng.uniform(0.1, 0.3)
+            a, d = rng.uniform(0, 2 * math.pi), rng.uniform(0, radius - r)
+            x, z = d * math.cos(a), d * math.sin(a)
+            kind = rng.choice(["box", "cylinder", "sphere"])
+            if kind == "box":
+                h = r * rng.uniform(0.5, 2.5)
+                sb.box([x, h / 2, z], [r * 0.7, h / 2, r * 0.6], _rot_y(rng.uniform(0, 2 * math.pi)), mats=mat())
+            elif kind == "cylinder":
+                h = r * rng.uniform(0.5, 3.0)
+                sb.cylinder([x, h / 2, z], r * 0.7, h / 2, side=mat(), cap=mat())
+            else:
+                h = 2 * r
+                sb.sphere([x, r, z], r, mat())
+            height = max(height, h)
+        return height
     height = 0.0
-    parts = int(rng.integers(1, 5))
     y = 0.0
-    for _ in range(parts):
+    for _ in range(int(rng.integers(1, 5))):
         kind = rng.choice(["box", "cylinder", "sphere"])
         r = radius * rng.uniform(0.25, 0.6)
         offset = rng.normal(0, radius * 0.15, 2)
@@ -348,14 +398,14 @@ def _object(sb: _SceneBuilder, radius: float) -> float:
         if kind == "box":
             h = r * rng.uniform(0.6, 1.8)
             sb.box([offset[0], y + h / 2, offset[1]], [r * 0.7, h / 2, r * rng.uniform(0.4, 0.7)],
-                   _rot_y(rng.uniform(0, 2 * math.pi)), mats=[sb.material() for _ in range(6)])
+                   _rot_y(rng.uniform(0, 2 * math.pi)), mats=[mat() for _ in range(6)])
         elif kind == "cylinder":
             h = r * rng.uniform(0.5, 2.5)
             sb.cylinder([offset[0], y + h / 2, offset[1]], r * rng.uniform(0.4, 0.8), h / 2,
-                        _rot_y(rng.uniform(0, 2 * math.pi)))
+                        _rot_y(rng.uniform(0, 2 * math.pi)), side=mat(), cap=mat())
         else:
             h = 2 * r * 0.8
-            sb.sphere([offset[0], y + h / 2, offset[1]], h / 2)
+            sb.sphere([offset[0], y + h / 2, offset[1]], h / 2, mat())
         y += h * rng.uniform(0.6, 1.0)
         height = max(height, y)
     return height
@@ -472,7 +522,7 @@ def _ring(rng, sb, cfg, params, turntable: bool) -> _Rig:
         sb.cylinder([0, ped_h / 2, 0], radius * rng.uniform(0.6, 1.0), ped_h / 2)
         height += ped_h
     center = np.array([0.0, height / 2, 0.0])
-    bound = math.sqrt((0.7 * radius) ** 2 + (height / 2) ** 2)  # parts stay within ~0.7 radius
+    bound = math.sqrt((0.85 * radius) ** 2 + (height / 2) ** 2)  # most parts stay within 0.85 radius
     fov = sample_fov(rng, cfg.fov_range_deg)
     H, W = cfg.size
     fov_min_side = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * min(H, W) / W))
@@ -682,7 +732,7 @@ def _photo_rig(rng: np.random.Generator, num_photos: int, size: tuple[int, int])
     """A furnished, richly textured room seen along a smooth arc around its middle (good for SfM:
     every photo overlaps its neighbours and nothing repeats)."""
     # Large, detailed, non-repeating textures: periodic patterns and tiling confuse matching.
-    bank = texture_bank(0, size=512, per_kind=(12, 4, 0, 4))
+    bank = texture_bank(0, size=512, per_kind=(12, 4, 0, 4, 0))
     rich = {"photo": 0.7, "text": 0.25, "noise": 0.05}
     sb = _SceneBuilder(rng, bank, specular_probability=0.1, kind_weights=rich, scale_boost=1.5,
                        kind_bias={"photo": 3.0, "text": 1.5, "noise": 0.1, "pattern": 0.0})

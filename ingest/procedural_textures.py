@@ -21,7 +21,7 @@ from torch import Tensor
 __all__ = ["TEXTURE_SIZE", "TextureBank", "texture_bank", "KINDS"]
 
 TEXTURE_SIZE = 256
-KINDS = ("photo", "text", "pattern", "noise")
+KINDS = ("photo", "text", "pattern", "noise", "plain")
 # Images bundled inside the scikit-image wheel (no pooch download); gray ones are colourised.
 _SKIMAGE_IMAGES = ("astronaut", "coffee", "chelsea", "rocket", "hubble_deep_field", "immunohistochemistry",
                    "retina", "colorwheel", "camera", "coins", "brick", "grass", "gravel", "moon", "page",
@@ -169,6 +169,14 @@ def _noise(rng: np.random.Generator, size: int) -> np.ndarray:
     return _colour_map(gray, rng)
 
 
+def _plain(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Nearly uniform paint or plaster: a flat colour with faint mottling (texture-poor surfaces,
+    like the Middlebury temple, where shading carries the shape)."""
+    colour = _palette(rng, 1)[0] * 0.6 + 0.4 * rng.random()
+    mottle = _smooth_noise(rng, size, octaves=5, base=int(rng.integers(2, 8))) - 0.5
+    return colour * (1 + rng.uniform(0.02, 0.12) * mottle[..., None])
+
+
 def _load_skimage_images() -> list[np.ndarray]:
     import skimage.data  # run-time dependency of the generator (bundled images only)
 
@@ -186,14 +194,15 @@ def _load_skimage_images() -> list[np.ndarray]:
     return images
 
 
-def build_texture_bank(seed: int = 0, per_kind: tuple[int, int, int, int] = (64, 24, 32, 24),
+def build_texture_bank(seed: int = 0, per_kind: tuple[int, ...] = (64, 24, 32, 24, 12),
                        size: int = TEXTURE_SIZE) -> TextureBank:
-    """Make the bank: ``per_kind`` counts for (photo, text, pattern, noise)."""
+    """Make the bank: ``per_kind`` counts for (photo, text, pattern, noise, plain)."""
     rng = np.random.default_rng(seed)
     images = _load_skimage_images()
     textures, kinds = [], []
     makers = {"photo": lambda: _photo_crop(rng, images, size), "text": lambda: _text(rng, size),
-              "pattern": lambda: _pattern(rng, size), "noise": lambda: _noise(rng, size)}
+              "pattern": lambda: _pattern(rng, size), "noise": lambda: _noise(rng, size),
+              "plain": lambda: _plain(rng, size)}
     for kind, count in zip(KINDS, per_kind, strict=True):
         if kind == "photo" and not images:
             continue
@@ -207,6 +216,6 @@ def build_texture_bank(seed: int = 0, per_kind: tuple[int, int, int, int] = (64,
 
 @functools.lru_cache(maxsize=4)
 def texture_bank(seed: int = 0, size: int = TEXTURE_SIZE,
-                 per_kind: tuple[int, int, int, int] = (64, 24, 32, 24)) -> TextureBank:
+                 per_kind: tuple[int, ...] = (64, 24, 32, 24, 12)) -> TextureBank:
     """The per-process cached bank (built in a few seconds on first use)."""
     return build_texture_bank(seed, per_kind, size)

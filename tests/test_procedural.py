@@ -129,12 +129,21 @@ def test_every_regime_gives_valid_views(regime):
             assert float(s.near[v]) > 0 and torch.all(d > s.near[v]) and torch.all(d < s.far[v])
 
 
-def test_orbit_cameras_look_at_the_object():
-    cfg = regime_cfg("orbit", size=(32, 32), num_context=2, num_target=1)
+@pytest.mark.parametrize("regime", ["orbit", "turntable"])
+def test_ring_cameras_converge_on_the_object(regime):
+    """Object-centric rings: the optical axes meet (least squares) in front of every camera, inside
+    each view's near/far range, and the object is seen around the image centre."""
+    cfg = regime_cfg(regime, size=(32, 32), num_context=3, num_target=0, orbit_span_deg=(30.0, 60.0))
     for seed in range(4):
         s = generate_sample(seed, cfg)
-        # The object sits near the common look-at point: the centre pixel of every view sees it.
-        assert torch.all(s.depth[:, 16, 16] > 0), seed
+        c2w = torch.linalg.inv(s.w2c)
+        centres, axes = c2w[:, :3, 3], c2w[:, :3, 2]
+        # Point closest to all axes: sum_i (I - a a^T) (x - c_i) = 0.
+        P = torch.eye(3, dtype=torch.float64) - axes[:, :, None] * axes[:, None, :]
+        meet = torch.linalg.solve(P.sum(0), (P @ centres[:, :, None]).sum(0))[:, 0]
+        _, z = project(meet[None].expand(3, 1, 3), s.K.double(), s.w2c)
+        assert torch.all(z[:, 0] > s.near.double()) and torch.all(z[:, 0] < s.far.double()), seed
+        assert (s.depth[:, 8:24, 8:24] > 0).float().mean() > 0.1, seed
 
 
 def test_walk_targets_lie_between_contexts():
