@@ -133,8 +133,9 @@ def test_interrupt_leaves_no_partial_video(scene_dir, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("trajectory, message", [("zigzag", "unknown trajectory"), ("path.txt", "unknown trajectory"),
-                                                 ("nan.json", "finite number, got nan"), ("other.json", "unknown trajectory format")])
+@pytest.mark.parametrize("trajectory, message", [
+    ("zigzag", "unknown trajectory"), ("path.txt", "unknown trajectory"), ("nan.json", "finite number, got nan"),
+    ("other.json", "unknown trajectory format")])
 def test_bad_trajectories_fail_before_any_work(scene_dir, tmp_path, trajectory, message, monkeypatch):
     import pipelines.flythrough as fly
 

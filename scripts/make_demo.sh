@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# `make demo`: the project's own example photos -> real pycolmap SfM -> fly-through video,
+# contact sheet and featured points.
+#
+#   scripts/make_demo.sh                  # writes examples/demo_photos/ and out/demo*
+#   OUT=elsewhere FRAMES=60 scripts/make_demo.sh
+#
+# Until trained weights ship in pointweave/weights/cpu.pt (or CHECKPOINT=path is given) the
+# model runs with seeded random weights (--untrained): the video then shows that every stage
+# runs, not what a trained PointWeave renders.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+OUT=${OUT:-out}
+PHOTOS=${PHOTOS:-examples/demo_photos}
+FRAMES=${FRAMES:-120}
+SIZE=${SIZE:-320x240}
+SEED=${SEED:-0}
+
+start=$(date +%s)
+echo "== 1/2 example photos: 24 procedural room photos -> $PHOTOS"
+"$PY" scripts/make_demo_photos.py "$PHOTOS" --seed "$SEED" --num 24 --size 480 640
+
+weights=()
+if [[ -n "${CHECKPOINT:-}" ]]; then
+  weights=(--checkpoint "$CHECKPOINT")
+elif [[ ! -f pointweave/weights/cpu.pt ]]; then
+  echo "!! no trained weights shipped yet (pointweave/weights/cpu.pt): running with --untrained random weights"
+  weights=(--untrained)
+fi
+
+echo "== 2/2 pointweave flythrough (pycolmap ingest, encode once, render $FRAMES frames at $SIZE)"
+"$PY" -m pipelines.cli flythrough "$PHOTOS" -o "$OUT/demo.mp4" --ply "$OUT/demo_points.ply" \
+  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --overwrite "${weights[@]}"
+
+"$PY" - "$OUT/demo.mp4" <<'PY'
+import sys
+from pipelines.video import read_video_info
+info = read_video_info(sys.argv[1])
+print(f"check: {sys.argv[1]}: {info['frames']} frames, {info['codec']}, {info['width']}x{info['height']} "
+      f"at {info['fps']:g} fps")
+PY
+echo "done in $(( $(date +%s) - start )) s: $OUT/demo.mp4, $OUT/demo_contact.png, $OUT/demo_points.ply"
