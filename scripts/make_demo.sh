@@ -3,7 +3,7 @@
 # contact sheet and featured points.
 #
 #   scripts/make_demo.sh                  # writes examples/demo_photos/ and out/demo*
-#   OUT=elsewhere FRAMES=60 scripts/make_demo.sh
+#   OUT=elsewhere FRAMES=120 SIZE=256x192 scripts/make_demo.sh   (the defaults keep it under 10 min on 2 CPU cores)
 #
 # Until trained weights ship in pointweave/weights/cpu.pt (or CHECKPOINT=path is given) the
 # model runs with seeded random weights (--untrained): the video then shows that every stage
@@ -13,8 +13,9 @@ cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 OUT=${OUT:-out}
 PHOTOS=${PHOTOS:-examples/demo_photos}
-FRAMES=${FRAMES:-120}
-SIZE=${SIZE:-320x240}
+FRAMES=${FRAMES:-60}
+SIZE=${SIZE:-192x144}
+FPS=${FPS:-24}
 SEED=${SEED:-0}
 
 start=$(date +%s)
@@ -31,7 +32,7 @@ fi
 
 echo "== 2/2 pointweave flythrough (pycolmap ingest, encode once, render $FRAMES frames at $SIZE)"
 "$PY" -m pipelines.cli flythrough "$PHOTOS" -o "$OUT/demo.mp4" --ply "$OUT/demo_points.ply" \
-  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --overwrite "${weights[@]}"
+  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --fps "$FPS" --overwrite "${weights[@]}"
 
 "$PY" - "$OUT/demo.mp4" <<'PY'
 import sys

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
+import sys
+import threading
+import warnings
+from collections.abc import Iterator
 
 
 def size_type(text: str) -> tuple[int, int]:
@@ -70,3 +76,25 @@ def config_from_args(args: argparse.Namespace):
     if getattr(args, "ply", None):
         kwargs["ply"] = args.ply
     return FlythroughConfig(**kwargs)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def cli_warnings(command: str) -> Iterator[None]:
+    """Warnings as one line ``pointweave COMMAND: warning: ...`` on stderr, without source lines;
+    SIGTERM (``kill``, a CI timeout) cleans up like Ctrl-C: partial outputs are removed."""
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda message, *a, **k: print(f"pointweave {command}: warning: {message}",
+                                                                  file=sys.stderr)
+            yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ._model_args import add_model_arguments, add_scene_arguments, config_from_args
+from ._model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args
 
 HELP = "Encode a photo folder, video or Scene and export its featured points as a PLY."
 
@@ -32,8 +32,9 @@ def run(args: argparse.Namespace) -> int:
     check_outputs([out, *sidecar_paths(out)], args.overwrite)
     cfg = config_from_args(args)
     stages = new_stages()
-    enc = encode_input(args.input, cfg, Path(args.scene_dir) if args.scene_dir else out.with_name(out.stem + "_scene"),
-                       stages)
+    scene_dir = Path(args.scene_dir) if args.scene_dir else out.with_name(out.stem + "_scene")
+    with cli_warnings("export-ply"):
+        enc = encode_input(args.input, cfg, scene_dir, stages)
     t0 = time.perf_counter()
     ply, sidecar, companion = save_points(enc, out, frame=args.frame, seed=args.seed, overwrite=args.overwrite)
     print(f"wrote {enc.points.num_points} points to {ply} (+ {sidecar.name}, {companion.name}) in "

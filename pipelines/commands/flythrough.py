@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ._model_args import add_model_arguments, add_render_arguments, add_scene_arguments, config_from_args
+from ._model_args import add_model_arguments, add_render_arguments, add_scene_arguments, cli_warnings, config_from_args
 
 HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a Scene."
 
@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pipelines.flythrough import run_flythrough
 
-    summary = run_flythrough(args.input, args.output, config_from_args(args))
+    with cli_warnings("flythrough"):
+        summary = run_flythrough(args.input, args.output, config_from_args(args))
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
     else:

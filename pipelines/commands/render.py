@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ._model_args import add_model_arguments, add_render_arguments, config_from_args
+from ._model_args import add_model_arguments, add_render_arguments, cli_warnings, config_from_args
 
 HELP = "Render a video from a PLY written by `pointweave export-ply` (no re-encoding)."
 
@@ -26,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pipelines.flythrough import run_render
 
-    summary = run_render(args.points, args.output, config_from_args(args), scene_path=args.scene)
+    with cli_warnings("render"):
+        summary = run_render(args.points, args.output, config_from_args(args), scene_path=args.scene)
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
     else:
