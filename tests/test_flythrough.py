@@ -238,3 +238,32 @@ def test_overwrite_check_covers_side_files(scene_dir, tmp_path):
     (tmp_path / "v_contact.png").write_bytes(b"x")
     with pytest.raises(OutputExistsError, match="v_contact.png"):
         run_flythrough(scene_dir, tmp_path / "v.mp4", FlythroughConfig(untrained=True, progress=False))
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM"])  # Ctrl-C itself: test_interrupt_leaves_no_partial_video
+def test_signal_mid_video_removes_partial_outputs(scene_dir, tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-m", "pipelines.cli", "flythrough", str(scene_dir), "-o",
+                             str(tmp_path / "sig.mp4"), "--frames", "500", "--size", "32x32", "--untrained",
+                             "--context", "2", "--quiet"], cwd=repo, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while not list(tmp_path.glob(".sig.*.partial.mp4")):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "the video was never started"
+            time.sleep(0.1)
+        time.sleep(1.0)  # a few frames into the video
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert list(tmp_path.iterdir()) == []
