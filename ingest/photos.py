@@ -135,9 +135,14 @@ def exhaustive_pairs(n: int) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
 
 
-def sequential_pairs(n: int, overlap: int = 10, quadratic: bool = True) -> list[tuple[int, int]]:
+def sequential_pairs(n: int, overlap: int = 10, quadratic: bool = True,
+                     close_loop: bool = True) -> list[tuple[int, int]]:
     """Each frame with its next ``overlap`` frames and, with ``quadratic``, frames ``2^k`` ahead
-    (COLMAP's sequential matcher), which ties a long sequence together against drift."""
+    (COLMAP's sequential matcher), which ties a long sequence together against drift.
+
+    ``close_loop`` also pairs the first and last ``overlap // 2`` frames: orbits around an object
+    end where they started, and without a vocabulary tree nothing else would find that loop.
+    """
     pairs = set()
     for i in range(n):
         for d in range(1, overlap + 1):
@@ -147,6 +152,11 @@ def sequential_pairs(n: int, overlap: int = 10, quadratic: bool = True) -> list[
             for k in range(overlap):
                 if i + 2 ** k < n:
                     pairs.add((i, i + 2 ** k))
+    if close_loop:
+        end = max(1, overlap // 2)
+        for i in range(min(end, n)):
+            for j in range(max(i + 1, n - end), n):
+                pairs.add((i, j))
     return sorted(pairs)
 
 
@@ -355,14 +365,18 @@ def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
 
 
 # ------------------------------------------------------------------------------- stage 5-6
-def _undistort(best: pycolmap.Reconstruction, image_dir: Path, work: Path) -> tuple[pycolmap.Reconstruction, Path]:
+def _undistort(best: pycolmap.Reconstruction, image_dir: Path, work: Path,
+               progress: bool = True) -> tuple[pycolmap.Reconstruction, Path]:
     model = work / "best"
     model.mkdir()
     best.write(model)
     undist = work / "undistorted"
     options = pycolmap.UndistortCameraOptions()
     options.blank_pixels = 0.0
-    pycolmap.undistort_images(undist, model, image_dir, output_type="COLMAP", undistort_options=options)
+    # One multi-threaded pycolmap call for all images: the bar can only tick once.
+    with tqdm(total=best.num_reg_images(), desc="undistort", unit="img", disable=not progress) as bar:
+        pycolmap.undistort_images(undist, model, image_dir, output_type="COLMAP", undistort_options=options)
+        bar.update(best.num_reg_images())
     return pycolmap.Reconstruction(undist / "sparse"), undist / "images"
 
 
@@ -454,7 +468,7 @@ def reconstruct(
                                       "params": [round(float(v), 6) for v in c.params]}
                                      for c in best.cameras.values()]
         with report.stage("undistort"):
-            rec, undist_images = _undistort(best, image_dir, work)
+            rec, undist_images = _undistort(best, image_dir, work, config.progress)
             by_rel = {p.rel: p for p in prepared}
             images = sorted((img for img in rec.images.values() if img.has_pose),
                             key=lambda img: prepared.index(by_rel[img.name]))

@@ -732,7 +732,7 @@ def _photo_rig(rng: np.random.Generator, num_photos: int, size: tuple[int, int])
     """A furnished, richly textured room seen along a smooth arc around its middle (good for SfM:
     every photo overlaps its neighbours and nothing repeats)."""
     # Large, detailed, non-repeating textures: periodic patterns and tiling confuse matching.
-    bank = texture_bank(0, size=512, per_kind=(12, 4, 0, 4, 0))
+    bank = texture_bank(0, size=512, per_kind=(12, 4, 0, 4, 0), oversample=4)
     rich = {"photo": 0.7, "text": 0.25, "noise": 0.05}
     sb = _SceneBuilder(rng, bank, specular_probability=0.1, kind_weights=rich, scale_boost=1.5,
                        kind_bias={"photo": 3.0, "text": 1.5, "noise": 0.1, "pattern": 0.0})

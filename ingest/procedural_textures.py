@@ -194,9 +194,20 @@ def _load_skimage_images() -> list[np.ndarray]:
     return images
 
 
+def detail_score(texture: np.ndarray) -> float:
+    """Mean absolute Laplacian of the gray texture at half size: how much corner/blob structure
+    a feature matcher (SIFT) finds in it."""
+    gray = cv2.resize(texture.mean(-1).astype(np.float32), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    return float(np.abs(cv2.Laplacian(gray, cv2.CV_32F, ksize=3)).mean())
+
+
 def build_texture_bank(seed: int = 0, per_kind: tuple[int, ...] = (64, 24, 32, 24, 12),
-                       size: int = TEXTURE_SIZE) -> TextureBank:
-    """Make the bank: ``per_kind`` counts for (photo, text, pattern, noise, plain)."""
+                       size: int = TEXTURE_SIZE, oversample: int = 1) -> TextureBank:
+    """Make the bank: ``per_kind`` counts for (photo, text, pattern, noise, plain).
+
+    With ``oversample`` > 1, that many candidates are drawn per texture and the most detailed
+    (:func:`detail_score`) kept: for the SfM demo, whose walls must give features everywhere.
+    """
     rng = np.random.default_rng(seed)
     images = _load_skimage_images()
     textures, kinds = [], []
@@ -206,8 +217,10 @@ def build_texture_bank(seed: int = 0, per_kind: tuple[int, ...] = (64, 24, 32, 2
     for kind, count in zip(KINDS, per_kind, strict=True):
         if kind == "photo" and not images:
             continue
-        for _ in range(count):
-            tex = np.clip(makers[kind](), 0, 1)
+        candidates = [np.clip(makers[kind](), 0, 1) for _ in range(count * oversample)]
+        if oversample > 1:
+            candidates = sorted(candidates, key=detail_score, reverse=True)[:count]
+        for tex in candidates:
             textures.append((tex * 255 + 0.5).astype(np.uint8))
             kinds.append(KINDS.index(kind))
     stacked = torch.from_numpy(np.stack(textures)).permute(0, 3, 1, 2).contiguous()
@@ -216,6 +229,6 @@ def build_texture_bank(seed: int = 0, per_kind: tuple[int, ...] = (64, 24, 32, 2
 
 @functools.lru_cache(maxsize=4)
 def texture_bank(seed: int = 0, size: int = TEXTURE_SIZE,
-                 per_kind: tuple[int, ...] = (64, 24, 32, 24, 12)) -> TextureBank:
+                 per_kind: tuple[int, ...] = (64, 24, 32, 24, 12), oversample: int = 1) -> TextureBank:
     """The per-process cached bank (built in a few seconds on first use)."""
-    return build_texture_bank(seed, per_kind, size)
+    return build_texture_bank(seed, per_kind, size, oversample)

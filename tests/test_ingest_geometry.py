@@ -182,3 +182,20 @@ def test_selection_refuses_bad_view_counts(tmp_path):
     with pytest.raises(IngestError, match="fewer"):
         select_context(scene, 4)
     assert select_context(scene, 3) == [0, 1, 2]
+
+
+def test_context_views_are_normalized_and_map_back_to_the_world(tmp_path):
+    from ingest.select import context_views
+    from ingest.writer import PosedImage, write_scene
+
+    ring = _ring_scene(tmp_path, np.arange(0, 360, 30))
+    rng = np.random.default_rng(0)
+    posed = [PosedImage(v.name, v.K, v.w2c, v.width, v.height, near=v.near, far=v.far,
+                        pixels=lambda: rng.random((48, 64, 3)).astype(np.float32)) for v in ring.views]
+    scene = write_scene(tmp_path / "scene", posed, {"importer": "test"}, progress=False)
+    ctx, _, sim, chosen = context_views(scene, 3)
+    assert len(chosen) == 3 and ctx.images.shape == (1, 3, 3, 48, 64)
+    np.testing.assert_allclose(ctx.cameras.w2c[0, 0].numpy(), np.eye(4), atol=1e-5)  # first view = identity
+    back = sim.w2c_to_world(ctx.cameras.w2c[0].double()).numpy()
+    np.testing.assert_allclose(back, scene.w2c_array()[chosen], atol=1e-5)
+    np.testing.assert_allclose(ctx.near[0].numpy(), [scene.views[i].near / sim.scale for i in chosen], rtol=1e-5)

@@ -18,7 +18,7 @@ from ingest.errors import IngestError
 from ingest.formats import ImportOptions
 from ingest.formats.colmap_model import import_colmap
 from ingest.formats.middlebury import read_par
-from ingest.photos import SfMConfig, _prepare, choose_matching, ingest_photos, reconstruct
+from ingest.photos import SfMConfig, _extract, _prepare, choose_matching, ingest_photos, reconstruct
 from ingest.report import REPORT_FILE, IngestReport
 from pipelines.cli import main
 from pointweave.errors import OutputExistsError
@@ -180,3 +180,35 @@ def test_sfm_registers_all_of_temple_sparse_ring(tmp_path):
     acc = pose_accuracy(scene.w2c_array(), np.stack([gt[v.name] for v in scene.views]))
     assert acc.median_rotation_deg < 1.0 and acc.median_center_pct < 2.0, acc.to_dict()
     assert len(report.ignored) == 3  # README.txt, *_par.txt, *_ang.txt
+
+
+def test_exif_35mm_focal_becomes_the_initial_focal(tmp_path):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for k in range(2):
+        exif = Image.Exif()
+        exif.get_ifd(0x8769)[0xA405] = 28  # FocalLengthIn35mmFilm
+        Image.fromarray(_texture(120, 160, k)).save(folder / f"{k}.jpg", exif=exif, quality=95)
+    report = IngestReport(source=str(folder), format="photos")
+    config = SfMConfig(progress=False)
+    prepared = _prepare(sorted(folder.iterdir()), tmp_path / "work", config, report)
+    assert [p.f35 for p in prepared] == [28.0, 28.0]
+    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
+    database = pycolmap.Database.open(tmp_path / "db.db")
+    try:
+        (camera,) = database.read_all_cameras()
+    finally:
+        database.close()
+    assert camera.has_prior_focal_length
+    assert abs(camera.params[0] - 28 / 36 * 160) < 1e-6
+
+
+def test_known_intrinsics_need_one_photo_size(tmp_path):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    Image.fromarray(_texture(120, 160, 0)).save(folder / "a.png")
+    Image.fromarray(_texture(90, 160, 1)).save(folder / "b.png")
+    with pytest.raises(IngestError, match="--intrinsics needs photos of one size"):
+        ingest_photos(folder, tmp_path / "scene", SfMConfig(progress=False, intrinsics=(100.0, 100.0, 80.0, 60.0)))
+    with pytest.raises(IngestError, match="fx,fy,cx,cy"):
+        SfMConfig(intrinsics=(0.0, 100.0, 80.0, 60.0))
