@@ -65,10 +65,9 @@ TRAJECTORY_KINDS = ("auto", "interpolate", "orbit", "spiral")
 ENCODE_LONG_SIDE = 256  # the paper's working size; encoding cost grows with the pixel count
 SIZE_MULTIPLE = 8  # stride 4, and even 1/4-resolution grids for the backbone's 2x2 windows
 MAX_KEYS = 12  # interpolating more keys than this makes a jittery path on dense captures
-# Measured on the cpu preset (scripts/bench_flythrough.py): the per-pixel stages hold roughly
-# this many bytes per target pixel and candidate at their peak (K candidates of C(R+1) floats,
-# their positional encodings and the attention temporaries).
-BYTES_PER_PIXEL_CANDIDATE = 6_000
+# Peak-RSS growth of one render chunk per target pixel and candidate, measured on the cpu preset
+# (C = 32, R = 8) as ≈ 500 bytes (chunk 4096 vs 16384 at K = 20: +110 MB); doubled for margin.
+BYTES_PER_PIXEL_CANDIDATE = 1_000
 
 
 class FlythroughError(PointWeaveError):
@@ -384,6 +383,9 @@ def resolve_scene(source: str | os.PathLike, scene_dir: Path, reingest: bool, pr
             return Scene.load(scene_dir), 0.0, "reused"
         raise FlythroughError(f"{scene_dir}: already holds a Scene of another input; pass --scene-dir elsewhere "
                               "or --reingest to replace it")
+    if scene_dir.exists() and not reingest and (not scene_dir.is_dir() or any(scene_dir.iterdir())):
+        raise FlythroughError(f"{scene_dir}: exists and is not a Scene; pass --scene-dir elsewhere or --reingest "
+                              "to replace it")
     from ingest import ingest_any
     from ingest.photos import SfMConfig
 
@@ -392,6 +394,11 @@ def resolve_scene(source: str | os.PathLike, scene_dir: Path, reingest: bool, pr
     t0 = time.perf_counter()
     scene, _report = ingest_any(source, scene_dir, sfm=sfm, overwrite=True, **opts)
     return scene, time.perf_counter() - t0, "ingested"
+
+
+def _say(enabled: bool, message: str) -> None:
+    if enabled:
+        print(message, file=sys.stderr)
 
 
 def _print_summary(summary: dict, stream=sys.stderr) -> None:
@@ -460,6 +467,8 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     scene, stages["ingest"], how = resolve_scene(source, scene_dir, cfg.reingest, cfg.progress, cfg.ingest_options)
     if len(scene) < 2:
         raise FlythroughError(f"{scene.path}: has {len(scene)} view; PointWeave needs at least 2")
+    _say(cfg.progress, f"scene {scene.root}: {len(scene)} views ({how}"
+         + (f" in {stages['ingest']:.1f} s)" if how == "ingested" else ")"))
 
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
@@ -477,6 +486,9 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         ctx, _, sim = prepare_views(scene, context, size=enc_size)
         points = model.encode(ctx.to(device))
     stages["encode"] = time.perf_counter() - t0
+    _say(cfg.progress, f"encoded {V} context views ({', '.join(scene.views[i].name for i in context)}) at "
+         f"{enc_size[1]}x{enc_size[0]} into {points.num_points} points in {stages['encode']:.1f} s "
+         f"({'trained' if info.trained else 'UNTRAINED'} {info.preset} model)")
     return Encoded(scene, points, sim, context, enc_size, model, info, float(ctx.near.min()),
                    float(ctx.far.max()), how)
 

@@ -267,3 +267,35 @@ def test_signal_mid_video_removes_partial_outputs(scene_dir, tmp_path, sig):
     assert proc.returncode == 130, err
     assert "interrupted" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_ingested_scene_is_reused_only_for_its_own_input(scene_dir, tmp_path, monkeypatch):
+    import ingest
+
+    from pipelines.flythrough import resolve_scene
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "a.jpg").write_bytes(b"")
+    monkeypatch.setattr(ingest, "ingest_any", lambda *a, **k: pytest.fail("ingested again"))
+    scene = Scene.load(scene_dir)
+    cached = tmp_path / "cache"
+    Scene(scene_dir, scene.views, {"importer": "photos", "source": str(photos)}).save(cached)
+    for view in scene.views:  # images beside the copied scene.json
+        (cached / view.image).parent.mkdir(parents=True, exist_ok=True)
+        (cached / view.image).write_bytes((scene_dir / view.image).read_bytes())
+        if view.depth:
+            (cached / view.depth).parent.mkdir(parents=True, exist_ok=True)
+            (cached / view.depth).write_bytes((scene_dir / view.depth).read_bytes())
+    got, seconds, how = resolve_scene(photos, cached, reingest=False, progress=False)
+    assert how == "reused" and seconds == 0.0 and len(got) == len(scene)
+    other = tmp_path / "other_photos"
+    other.mkdir()
+    with pytest.raises(FlythroughError, match="another input"):
+        resolve_scene(other, cached, reingest=False, progress=False)
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "keep.txt").write_text("mine")
+    with pytest.raises(FlythroughError, match="not a Scene"):
+        resolve_scene(photos, junk, reingest=False, progress=False)
+    assert (junk / "keep.txt").read_text() == "mine"
