@@ -41,7 +41,7 @@ from .procedural_raycast import Lights, Materials, Primitives, cast, sample_albe
 from .procedural_textures import KINDS, TextureBank, texture_bank
 
 __all__ = ["ProceduralConfig", "Sample", "REGIMES", "generate_sample", "write_photo_folder", "write_scene",
-           "near_far_from_depth", "PhotometricConfig"]
+           "photo_folder_cameras", "near_far_from_depth", "PhotometricConfig"]
 
 REGIMES = ("walk", "orbit", "turntable", "forward")
 _ATLAS_GRID = 4  # up to 16 distinct textures per sample
@@ -752,6 +752,15 @@ def _photo_rig(rng: np.random.Generator, num_photos: int, size: tuple[int, int])
     H, W = size
     K = intrinsics_from_fov(rig.fov, H, W)
     return rig, np.repeat(K[None], num_photos, 0)
+
+
+def photo_folder_cameras(seed: int, num_photos: int = 24, size: tuple[int, int] = (480, 640)
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """The GT cameras of :func:`write_photo_folder`'s photos: ``K`` ``(N, 3, 3)``, ``w2c`` ``(N, 4, 4)``
+    (for checking SfM poses; nothing is rendered)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD340]))
+    rig, Ks = _photo_rig(rng, num_photos, size)
+    return Ks, rig.w2c
 
 
 def write_photo_folder(seed: int, out_dir: str | os.PathLike, num_photos: int = 24,
