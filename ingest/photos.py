@@ -81,6 +81,9 @@ class SfMConfig:
             raise IngestError(f"--matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}")
         if self.max_image_size < 64:
             raise IngestError(f"--max-image-size must be at least 64 px, got {self.max_image_size}")
+        models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]
+        if self.camera_model not in models:
+            raise IngestError(f"--camera-model must be a COLMAP model ({', '.join(models)}), got {self.camera_model!r}")
         if self.intrinsics is not None and (len(self.intrinsics) != 4 or min(self.intrinsics[:2]) <= 0):
             raise IngestError(f"--intrinsics must be fx,fy,cx,cy with positive focals, got {self.intrinsics}")
 
@@ -431,10 +434,15 @@ def reconstruct(
     report = report or IngestReport(source=source, format="photos")
     report.images_found = len(paths)
     report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
-    if config.verbose:
-        pycolmap.logging.minloglevel = 0
-    else:
-        pycolmap.logging.minloglevel = 2
+    previous_log_level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 0 if config.verbose else 2  # COLMAP logs every image otherwise
+    try:
+        return _reconstruct(paths, out, config, overwrite, report, source, ordered)
+    finally:
+        pycolmap.logging.minloglevel = previous_log_level
+
+
+def _reconstruct(paths, out, config, overwrite, report, source, ordered) -> tuple[Scene, IngestReport]:
     with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
         work = Path(tmp)
         image_dir = work / "images"

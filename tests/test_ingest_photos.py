@@ -18,7 +18,7 @@ from ingest.errors import IngestError
 from ingest.formats import ImportOptions
 from ingest.formats.colmap_model import import_colmap
 from ingest.formats.middlebury import read_par
-from ingest.photos import SfMConfig, _extract, _prepare, choose_matching, ingest_photos, reconstruct
+from ingest.photos import SfMConfig, _extract, _prepare, choose_matching, ingest_photos
 from ingest.report import REPORT_FILE, IngestReport
 from pipelines.cli import main
 from pointweave.errors import OutputExistsError
@@ -139,15 +139,15 @@ def _gt(folder: Path) -> dict[str, np.ndarray]:
 
 @pytest.mark.slow
 @pytest.mark.shared_data
-def test_sfm_on_every_other_temple_image_is_accurate_and_reimports(tmp_path):
-    src = shared_set("middlebury_templeRing")
-    paths = sorted(src.glob("*.png"))[::2]
-    config = SfMConfig(working_size=320, progress=False)
-    scene, report = reconstruct(paths, tmp_path / "scene", config, source=src)
-    assert report.images_registered == len(paths) == len(scene) == 24
+def test_sfm_on_temple_sparse_ring_registers_all_is_accurate_and_reimports(tmp_path):
+    """The hard real set (16 views 22° apart: COLMAP's defaults register 13) through the whole path."""
+    src = shared_set("middlebury_templeSparseRing")
+    scene, report = ingest_photos(src, tmp_path / "scene", SfMConfig(working_size=320, progress=False))
+    assert report.images_registered == 16 == len(scene), report.details["mapping_attempts"]
+    assert len(report.ignored) == 3  # README.txt, *_par.txt, *_ang.txt
     gt = _gt(src)
     acc = pose_accuracy(scene.w2c_array(), np.stack([gt[v.name] for v in scene.views]))
-    assert acc.median_rotation_deg < 1.5 and acc.median_center_pct < 2.0, acc.to_dict()
+    assert acc.median_rotation_deg < 1.0 and acc.median_center_pct < 2.0, acc.to_dict()
     assert all(max(v.width, v.height) == 320 for v in scene.views)
     # near/far hold the sparse points each view sees.
     rec = pycolmap.Reconstruction(tmp_path / "scene" / "sparse")
@@ -157,9 +157,13 @@ def test_sfm_on_every_other_temple_image_is_accurate_and_reimports(tmp_path):
         xyz = np.array([rec.points3D[p.point3D_id].xyz for p in image.points2D if p.has_point3D()])
         z = xyz @ view.w2c[2, :3] + view.w2c[2, 3]
         assert 0 < view.near < view.far and np.mean((z > view.near) & (z < view.far)) > 0.97, view.name
+        # The written model's 2D points were rescaled with the images: they reproject onto them.
+        uv = np.array([p.xy for p in image.points2D if p.has_point3D()])
+        proj = (xyz @ view.w2c[:3, :3].T + view.w2c[:3, 3]) @ view.K.T
+        assert np.median(np.linalg.norm(proj[:, :2] / proj[:, 2:] - uv, axis=1)) < 1.0
     saved = json.loads((tmp_path / "scene" / REPORT_FILE).read_text())
     assert set(saved["stage_seconds"]) >= {"load", "extract", "match", "map", "undistort", "write"}
-    assert saved["images_registered"] == 24 and saved["mean_reprojection_error_px"] < 1.0
+    assert saved["images_registered"] == 16 and saved["mean_reprojection_error_px"] < 1.0
     # The pinhole COLMAP model written beside the Scene re-imports to the same cameras.
     again, _ = import_colmap(tmp_path / "scene", tmp_path / "again", ImportOptions(progress=False))
     assert [v.name for v in again.views] == [Path(v.image).name for v in scene.views]
@@ -168,18 +172,6 @@ def test_sfm_on_every_other_temple_image_is_accurate_and_reimports(tmp_path):
     for a, b in zip(again.views, scene.views, strict=True):
         assert abs(a.near - b.near) < 1e-6 * b.far and abs(a.far - b.far) < 1e-6 * b.far
     assert np.abs(load_image(again.image_path(0)) - load_image(scene.image_path(0))).max() < 0.02
-
-
-@pytest.mark.slow
-@pytest.mark.shared_data
-def test_sfm_registers_all_of_temple_sparse_ring(tmp_path):
-    src = shared_set("middlebury_templeSparseRing")
-    scene, report = ingest_photos(src, tmp_path / "scene", QUIET)
-    assert report.images_registered == 16, report.details["mapping_attempts"]
-    gt = _gt(src)
-    acc = pose_accuracy(scene.w2c_array(), np.stack([gt[v.name] for v in scene.views]))
-    assert acc.median_rotation_deg < 1.0 and acc.median_center_pct < 2.0, acc.to_dict()
-    assert len(report.ignored) == 3  # README.txt, *_par.txt, *_ang.txt
 
 
 def test_exif_35mm_focal_becomes_the_initial_focal(tmp_path):
@@ -212,3 +204,14 @@ def test_known_intrinsics_need_one_photo_size(tmp_path):
         ingest_photos(folder, tmp_path / "scene", SfMConfig(progress=False, intrinsics=(100.0, 100.0, 80.0, 60.0)))
     with pytest.raises(IngestError, match="fx,fy,cx,cy"):
         SfMConfig(intrinsics=(0.0, 100.0, 80.0, 60.0))
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_sfm_registers_unordered_flickr_photos_of_mixed_sizes(tmp_path):
+    src = shared_set("sacre_coeur") / "mapping"
+    scene, report = ingest_photos(src, tmp_path / "scene",
+                                  SfMConfig(max_image_size=1000, working_size=320, progress=False))
+    assert report.images_registered >= 8 and report.images_found == 10, report.details["mapping_attempts"]
+    assert report.details["matching"] == "exhaustive" and report.details["num_cameras"] >= 2
+    assert all(v.near is not None and v.far > v.near for v in scene.views)
