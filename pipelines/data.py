@@ -33,6 +33,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from ingest.procedural import ProceduralConfig, Sample, generate_sample
+from ingest.procedural_textures import texture_bank
 from pointweave.atomic import atomic_file
 from pointweave.cameras import Cameras
 from pointweave.errors import PointWeaveError, SceneError
@@ -157,11 +158,16 @@ def worker_init(_worker_id: int = 0) -> None:
 
 # ------------------------------------------------------------------------------------ datasets
 class ProceduralDataset(Dataset):
-    """Procedural samples generated on the fly: item ``i`` is ``generate_sample(i, cfg)``."""
+    """Procedural samples generated on the fly: item ``i`` is ``generate_sample(i, cfg)``.
+
+    The texture bank is built here, once, so forked data-loader workers share it instead of each
+    spending seconds building their own.
+    """
 
     def __init__(self, cfg: ProceduralConfig, length: int = 2 ** 31 - 1) -> None:
         self.cfg = cfg
         self.length = length
+        texture_bank(cfg.texture_seed)
 
     def __len__(self) -> int:
         return self.length
@@ -208,6 +214,8 @@ def build_pool(pool_dir: str | os.PathLike, cfg: ProceduralConfig, seeds: Sequen
         with atomic_file(meta_path) as tmp:
             tmp.write_text(json.dumps({"config": record}, indent=1))
     todo = [s for s in seeds if not _pool_file(pool_dir, s).exists()]
+    if todo:
+        texture_bank(cfg.texture_seed)  # built once here and inherited by forked workers
     jobs = [(str(pool_dir), int(s), cfg) for s in todo]
     bar = tqdm(total=len(jobs), desc="procedural pool", unit="sample", disable=not progress)
     if num_workers <= 1:
