@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from pointweave.errors import ImageError
 from pointweave.images import load_image, save_image
 from pointweave.scene import Scene, View, validate_intrinsics, validate_pose
 
@@ -75,12 +76,15 @@ def write_scene(
     provenance: dict,
     max_size: int | None = None,
     progress: bool = True,
+    skip: Callable[[str, str], None] | None = None,
 ) -> Scene:
     """Write ``posed`` into ``folder`` and return the saved, re-validated Scene.
 
     Images larger than ``max_size`` (long side) are resized with area interpolation and their
-    ``K`` scaled by the exact per-axis size ratio. Raises :class:`IngestError` on empty input,
-    or a non-pinhole / non-rigid camera (naming the view).
+    ``K`` scaled by the exact per-axis size ratio. With ``skip(file, reason)`` given, an image
+    that cannot be decoded (e.g. truncated after its header) is reported and left out instead of
+    failing the whole import. Raises :class:`IngestError` on empty input, no readable image, or a
+    non-pinhole / non-rigid camera (naming the view).
     """
     folder = Path(folder)
     if not posed:
@@ -112,12 +116,19 @@ def write_scene(
                 if bgr is None:
                     raise IngestError(f"{where}: stored image bytes cannot be decoded")
                 image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
-            elif item.pixels is not None:
-                image = item.pixels()
-            elif item.source is not None:
-                image = load_image(item.source)
             else:
-                raise IngestError(f"{where}: no image given")
+                try:
+                    if item.pixels is not None:
+                        image = item.pixels()
+                    elif item.source is not None:
+                        image = load_image(item.source)
+                    else:
+                        raise IngestError(f"{where}: no image given")
+                except ImageError as err:
+                    if skip is None:
+                        raise
+                    skip(str(item.source or item.name), str(err).split(": ", 1)[-1])
+                    continue
             if image.shape[:2] != (h, w):
                 raise IngestError(f"{where}: image is {image.shape[1]}x{image.shape[0]} but its camera "
                                   f"is for {w}x{h}")
@@ -134,6 +145,8 @@ def write_scene(
             near = far = None
         views.append(View(item.name, rel, int(w), int(h), K, np.array(item.w2c, dtype=np.float64),
                           near, far))
+    if not views:
+        raise IngestError(f"{provenance.get('source', folder)}: none of the {len(posed)} images could be read")
     scene = Scene(folder, views, dict(provenance))
     scene.save(folder)
     return Scene.load(folder)

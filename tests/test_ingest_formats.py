@@ -336,3 +336,36 @@ def test_detect_format_refuses_a_scene_and_an_empty_folder(tmp_path):
     assert detect_format(tmp_path / "clip.MP4") == "video"
     Image.fromarray(_textured(8, 8, 0)).save(tmp_path / "e" / "a.jpg")
     assert detect_format(tmp_path / "e") == "photos"
+
+
+def _middlebury_folder(folder: Path, n: int = 3) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = [str(n)]
+    for i in range(n):
+        Image.fromarray(_textured(48, 64, i)).save(folder / f"v{i}.png")
+        R = Rotation.from_euler("y", 10 * i, degrees=True).as_matrix()
+        K = [60, 0, 32, 0, 60, 24, 0, 0, 1]
+        lines.append(" ".join(map(str, [f"v{i}.png", *K, *R.ravel(), 0, 0, 2])))
+    (folder / "m_par.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_unreadable_dataset_images_are_skipped_with_a_warning(tmp_path):
+    _middlebury_folder(tmp_path / "ds")
+    (tmp_path / "ds" / "v1.png").write_bytes(b"garbage")  # header unreadable
+    data = (tmp_path / "ds" / "v2.png").read_bytes()
+    (tmp_path / "ds" / "v2.png").write_bytes(data[: len(data) // 2])  # header fine, pixels truncated
+    with pytest.warns(UserWarning) as caught:
+        scene, report = import_middlebury(tmp_path / "ds", tmp_path / "out", QUIET)
+    assert [v.name for v in scene.views] == ["v0.png"] and report.images_registered == 1
+    text = " ".join(str(w.message) for w in caught)
+    assert "v1.png: skipped" in text and "v2.png: skipped" in text
+    assert {s["file"].rsplit("/", 1)[-1] for s in report.skipped} == {"v1.png", "v2.png"}
+
+
+def test_overwrite_replaces_the_whole_output_and_leaves_no_temporaries(tmp_path):
+    _middlebury_folder(tmp_path / "ds")
+    import_middlebury(tmp_path / "ds", tmp_path / "out", QUIET)
+    (tmp_path / "out" / "stale.txt").write_text("from an older run")
+    scene, _ = import_middlebury(tmp_path / "ds", tmp_path / "out", QUIET, overwrite=True)
+    assert len(scene) == 3 and not (tmp_path / "out" / "stale.txt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "out"]

@@ -14,14 +14,14 @@ import numpy as np
 import pycolmap
 
 from pointweave.atomic import check_output
-from pointweave.images import image_size, load_image
+from pointweave.images import load_image
 
 from ..errors import IngestError
 from ..nearfar import near_far_for_views
 from ..report import IngestReport
 from ..undistort import pinhole_K, undistort_image, undistorted_camera
 from ..writer import PosedImage
-from .common import ImportOptions, finish
+from .common import ImportOptions, finish, probe_size
 
 __all__ = ["import_colmap", "find_model", "is_model_dir"]
 
@@ -96,7 +96,10 @@ def import_colmap(source: str | os.PathLike, out: str | os.PathLike, options: Im
         undistorted = 0
         for (img, path), pose, nf in zip(present, w2c, bounds, strict=True):
             camera = rec.cameras[img.camera_id]
-            h, w = image_size(path)
+            size = probe_size(path, report)
+            if size is None:
+                continue
+            h, w = size
             if (w, h) != (camera.width, camera.height):
                 # Images downscaled after SfM (e.g. images_4): the camera scales with them.
                 camera = pycolmap.Camera(model=camera.model_name, width=camera.width, height=camera.height,

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pointweave.atomic import atomic_dir
+from pointweave.errors import ImageError
+from pointweave.images import image_size
 from pointweave.scene import Scene
 
 from ..errors import IngestError
@@ -15,7 +17,16 @@ from ..nearfar import NearFarConfig
 from ..report import IngestReport
 from ..writer import PosedImage, write_scene
 
-__all__ = ["ImportOptions", "finish", "find_images_dir", "sorted_images"]
+__all__ = ["ImportOptions", "finish", "find_images_dir", "sorted_images", "probe_size"]
+
+
+def probe_size(path: Path, report: IngestReport) -> tuple[int, int] | None:
+    """``(height, width)`` of an image file, or None after reporting it as skipped (unreadable)."""
+    try:
+        return image_size(path)
+    except ImageError as err:
+        report.skip(path, str(err).split(": ", 1)[-1])
+        return None
 
 
 @dataclass
@@ -58,6 +69,8 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
     report.images_registered = len(posed)
     with atomic_dir(out, overwrite=overwrite) as tmp:
         with report.stage("write"):
-            write_scene(tmp, posed, provenance, max_size=options.working_size, progress=options.progress)
+            scene = write_scene(tmp, posed, provenance, max_size=options.working_size, progress=options.progress,
+                                skip=report.skip)
+        report.images_registered = len(scene)
         report.save(tmp)
     return Scene.load(out), report

@@ -16,13 +16,12 @@ import numpy as np
 import scipy.linalg
 
 from pointweave.atomic import check_output
-from pointweave.images import image_size
 
 from ..convert import rigid_w2c
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, find_images_dir, finish, sorted_images
+from .common import ImportOptions, find_images_dir, finish, probe_size, sorted_images
 
 __all__ = ["import_dtu", "decompose_projection", "CAMERA_FILES"]
 
@@ -89,7 +88,10 @@ def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: Impor
                 K, w2c = decompose_projection(P)
             except ValueError as err:
                 raise IngestError(f"{path}: {key}: {err}") from None
-            h, w = image_size(image)
+            size = probe_size(image, report)
+            if size is None:
+                continue
+            h, w = size
             near = far = None
             if normalized:
                 # The object lies in the unit sphere of this frame.

@@ -15,13 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from pointweave.atomic import check_output
-from pointweave.images import image_size
 
 from ..convert import c2w_opengl_from_llff, w2c_from_c2w_opengl
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, finish, sorted_images
+from .common import ImportOptions, finish, probe_size, sorted_images
 
 __all__ = ["import_llff", "read_poses_bounds"]
 
@@ -69,7 +68,10 @@ def import_llff(source: str | os.PathLike, out: str | os.PathLike, options: Impo
         report.images_found = len(images)
         posed = []
         for i, image in enumerate(images):
-            h, w = image_size(image)
+            size = probe_size(image, report)
+            if size is None:
+                continue
+            h, w = size
             H0, W0, focal = hwf[i]
             sx, sy = w / W0, h / H0
             if abs(sx - sy) > 0.02 * max(sx, sy):

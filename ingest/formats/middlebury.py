@@ -14,14 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from pointweave.atomic import check_output
-from pointweave.images import image_size
 
 from ..convert import rigid_w2c
 from ..errors import IngestError
 from ..nearfar import near_far_from_depths, point_depths
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, finish
+from .common import ImportOptions, finish, probe_size
 
 __all__ = ["import_middlebury", "read_par", "read_bounding_box", "find_par"]
 
@@ -99,7 +98,10 @@ def import_middlebury(source: str | os.PathLike, out: str | os.PathLike, options
             if not path.is_file():
                 report.skip(path, "listed in the camera file but missing")
                 continue
-            h, w = image_size(path)
+            size = probe_size(path, report)
+            if size is None:
+                continue
+            h, w = size
             near = far = None
             if corners is not None:
                 nf = near_far_from_depths(point_depths(corners, w2c), options.near_far.__class__(

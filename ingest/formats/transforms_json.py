@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from pointweave.atomic import check_output
-from pointweave.images import image_size, load_image
+from pointweave.images import load_image
 
 from ..convert import w2c_from_c2w_opengl
 from ..errors import IngestError
 from ..report import IngestReport
 from ..undistort import camera_from_opencv, pinhole_K, undistort_image, undistorted_camera
 from ..writer import PosedImage
-from .common import ImportOptions, finish
+from .common import ImportOptions, finish, probe_size
 
 __all__ = ["import_transforms_json", "find_transforms", "frame_camera"]
 
@@ -111,7 +111,10 @@ def import_transforms_json(source: str | os.PathLike, out: str | os.PathLike,
                 if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
                     raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix")
                 w2c = w2c_from_c2w_opengl(c2w)
-                h, w = image_size(image_path)
+                size = probe_size(image_path, report)
+                if size is None:
+                    continue
+                h, w = size
                 camera = frame_camera(meta, frame, w, h, where)
                 pinhole = undistorted_camera(camera)
                 if pinhole is not camera:
