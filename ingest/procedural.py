@@ -455,17 +455,26 @@ def _walk(rng, sb, cfg, params) -> _Rig:
     dims = np.array([rng.uniform(3, 9), rng.uniform(2.4, 3.6), rng.uniform(3, 10)])
     margin = 0.5
     baseline = min(math.exp(rng.uniform(*np.log(cfg.walk_baseline_m))), 0.8 * (min(dims[0], dims[2]) - 2 * margin))
+    diagonal = float(np.hypot(dims[0], dims[2]))
     for _ in range(50):
         start = np.array([rng.uniform(margin, dims[0] - margin), rng.uniform(1.0, 1.9),
                           rng.uniform(margin, dims[2] - margin)])
+        # Mostly look into the room (as walkthrough videos do), sometimes anywhere, walls included.
         yaw = rng.uniform(0, 360)
+        if rng.random() < 0.85:
+            for _ in range(20):
+                look = rng.uniform([0.0, 0.0], dims[[0, 2]])
+                if np.hypot(*(look - start[[0, 2]])) > 0.4 * diagonal:
+                    yaw = math.degrees(math.atan2(look[0] - start[0], look[1] - start[2]))
+                    break
         move = math.radians(yaw + rng.choice([0.0, 90.0, -90.0, 180.0]) + rng.normal(0, 25))
         step = np.array([math.sin(move), rng.normal(0, 0.05), math.cos(move)]) * baseline
         end = start + step
         if np.all(end[[0, 2]] > margin) and np.all(end[[0, 2]] < dims[[0, 2]] - margin):
             break
-    else:
-        end = start
+    else:  # no straight walk fits: walk from the start towards the middle of the room
+        towards = dims / 2 - start
+        end = start + min(baseline, 0.5 * float(np.linalg.norm(towards))) * towards / np.linalg.norm(towards)
     yaw_change, pitch0, pitch_change = rng.normal(0, 8), rng.normal(0, 6), rng.normal(0, 3)
     roll0, roll_change = rng.normal(0, 1.5), rng.normal(0, 1)
     wobble = rng.normal(0, 0.02, 3)
