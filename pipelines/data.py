@@ -41,7 +41,7 @@ from pointweave.normalize import normalize_poses
 from pointweave.scene import Scene
 from pointweave.views import Views, prepare_views
 
-__all__ = ["Example", "Batch", "example_from_sample", "collate", "worker_init", "ProceduralDataset",
+__all__ = ["Example", "Batch", "example_from_sample", "flip_example", "collate", "worker_init", "ProceduralDataset",
            "PoolDataset", "SceneDataset", "build_pool", "StepSampler", "make_loader", "LoaderBatchFn",
            "POOL_META"]
 
@@ -122,6 +122,29 @@ def example_from_sample(sample: Sample, item_id: int | None = None) -> Example:
         target_near=sample.near[tgt] / s, target_far=sample.far[tgt] / s,
         target_depth=sample.depth[tgt] / s if tgt else torch.zeros(0, H, W),
         scale=s, regime=sample.regime, item_id=int(sample.seed if item_id is None else item_id))
+
+
+def flip_example(e: Example) -> Example:
+    """Mirror an example left-right, keeping its geometry exact (the anchors' flip augmentation).
+
+    Image columns reverse, ``cx -> W - cx``, and the world is mirrored with the cameras:
+    ``w2c -> F w2c F`` with ``F = diag(-1, 1, 1, 1)``, which stays rigid and keeps context view 0
+    the identity; depth, near and far are unchanged.
+    """
+    W = e.context_images.shape[-1]
+    F = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+    Fk = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))
+
+    def K_(K: Tensor) -> Tensor:
+        out = Fk @ K @ Fk  # negates the skew, keeps fx and fy positive
+        out[..., 0, 2] = W - K[..., 0, 2]
+        return out
+
+    flip = lambda t: None if t is None else t.flip(-1)
+    return dataclasses.replace(
+        e, context_images=flip(e.context_images), context_K=K_(e.context_K), context_w2c=F @ e.context_w2c @ F,
+        context_depth=flip(e.context_depth), target_images=flip(e.target_images), target_K=K_(e.target_K),
+        target_w2c=F @ e.target_w2c @ F, target_depth=flip(e.target_depth))
 
 
 def _stack_depth(examples: Sequence[Example], attr: str) -> Tensor | None:
@@ -278,7 +301,8 @@ class SceneDataset(Dataset):
     """
 
     def __init__(self, scene_dirs: Sequence[str | os.PathLike], size: tuple[int, int], num_context: int = 2,
-                 num_target: int = 1, gap: tuple[int, int] = (2, 8), seed: int = 0) -> None:
+                 num_target: int = 1, gap: tuple[int, int] = (2, 8), seed: int = 0,
+                 flip_probability: float = 0.0) -> None:
         if not scene_dirs:
             raise SceneError("SceneDataset needs at least one Scene folder")
         self.scenes = [Scene.load(d) for d in scene_dirs]
@@ -288,6 +312,7 @@ class SceneDataset(Dataset):
                                  f"{num_target} target views")
         self.size, self.num_context, self.num_target = size, num_context, num_target
         self.gap, self.seed = gap, seed
+        self.flip_probability = flip_probability
 
     def __len__(self) -> int:
         return 2 ** 31 - 1
@@ -317,7 +342,7 @@ class SceneDataset(Dataset):
             return torch.from_numpy(np.stack(maps)) / sim.scale
 
         empty = tgt is None
-        return Example(
+        example = Example(
             context_images=ctx.images[0], context_K=ctx.cameras.K[0], context_w2c=ctx.cameras.w2c[0],
             context_near=ctx.near[0], context_far=ctx.far[0], context_depth=depths(context),
             target_images=torch.zeros(0, 3, H, W) if empty else tgt.images[0],
@@ -326,6 +351,7 @@ class SceneDataset(Dataset):
             target_near=torch.zeros(0) if empty else tgt.near[0], target_far=torch.zeros(0) if empty else tgt.far[0],
             target_depth=depths(targets) if targets else None, scale=float(sim.scale), regime="scene",
             item_id=int(item_id))
+        return flip_example(example) if rng.random() < self.flip_probability else example
 
 
 # ------------------------------------------------------------------------------------ loading

@@ -21,6 +21,7 @@ from pipelines.data import (
     build_pool,
     collate,
     example_from_sample,
+    flip_example,
 )
 from pointweave.cameras import camera_centers, project, unproject_depth
 from pointweave.errors import PointWeaveError
@@ -173,6 +174,9 @@ def test_scene_folder_dataset(tmp_path):
         assert all(context[0] <= t <= context[-1] for t in targets)
     again = ds[1]
     assert torch.equal(again.context_images, batch.context.images[1])  # item = function of its id
+    mirrored = SceneDataset([tmp_path / "scene"], size=(24, 24), num_context=2, num_target=2, gap=(3, 6), seed=1,
+                            flip_probability=1.0)[1]
+    assert torch.equal(mirrored.context_images, again.context_images.flip(-1))
 
 
 def test_step_sampler_follows_the_trainers_ids():
@@ -196,3 +200,18 @@ def test_loader_batch_fn_with_a_worker_matches_in_process():
         assert torch.equal(got.target_cameras.w2c, want.target_cameras.w2c)
     odd = fn([7, 9])  # not a step's ids at all: computed in process
     assert odd.item_ids == [7, 9]
+
+
+def test_flipped_examples_keep_exact_geometry():
+    cfg = dataclasses.replace(CFG, size=(48, 64), regime_weights={"walk": 1.0})
+    e = example_from_sample(generate_sample(2, cfg))
+    f = flip_example(e)
+    assert torch.equal(f.context_images[..., 0], e.context_images[..., -1])
+    assert (f.context_w2c[0] - torch.eye(4)).abs().max() < 1e-6  # still the identity
+    det = torch.linalg.det(f.context_w2c[:, :3, :3])
+    torch.testing.assert_close(det, torch.ones_like(det))
+    assert torch.all(f.context_K[:, 0, 0] > 0)
+    # Depth of flipped view 0 lands on flipped view 1's depth, as it did before flipping.
+    assert _agreement(f, f.context_depth[0]) == pytest.approx(_agreement(e, e.context_depth[0]), abs=0.05)
+    assert _agreement(f, f.context_depth[0]) > 0.6
+    assert_examples_equal(flip_example(f), e, atol=1e-6)
