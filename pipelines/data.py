@@ -43,6 +43,7 @@ from pointweave.views import Views, prepare_views
 
 __all__ = ["Example", "Batch", "example_from_sample", "flip_example", "collate", "worker_init", "ProceduralDataset",
            "PoolDataset", "SceneDataset", "build_pool", "StepSampler", "make_loader", "LoaderBatchFn",
+           "procedural_batch_fn", "batch_fn_for",
            "POOL_META"]
 
 POOL_META = "pool.json"
@@ -422,6 +423,22 @@ class LoaderBatchFn:
         batch = next(self._iter)
         self._next_step = step + 1
         return batch
+
+
+def procedural_batch_fn(cfg: ProceduralConfig, sampler: StepSampler, pool_dir: str | os.PathLike | None = None,
+                        pool_size: int = 2000, num_workers: int = 2) -> LoaderBatchFn:
+    """The trainer's ``batch_fn`` for procedural data.
+
+    With ``pool_dir`` the samples ``sampler.offset + [0, pool_size)`` are generated there first
+    (resumable) and then read back, cycling: on this 2-core machine reading the pool is ~40x
+    faster than generating (scripts/bench_data.py), and generation would compete with training
+    for the cores. Without it, ``num_workers`` single-threaded workers generate on the fly
+    (every step sees a new scene).
+    """
+    if pool_dir is None:
+        return LoaderBatchFn(ProceduralDataset(cfg), sampler, num_workers)
+    build_pool(pool_dir, cfg, range(sampler.offset, sampler.offset + pool_size), num_workers=max(num_workers, 1))
+    return LoaderBatchFn(PoolDataset(pool_dir), sampler, num_workers)
 
 
 def batch_fn_for(dataset: Dataset) -> Callable[[Sequence[int]], Batch]:

@@ -22,6 +22,7 @@ from pipelines.data import (
     collate,
     example_from_sample,
     flip_example,
+    procedural_batch_fn,
 )
 from pointweave.cameras import camera_centers, project, unproject_depth
 from pointweave.errors import PointWeaveError
@@ -215,3 +216,12 @@ def test_flipped_examples_keep_exact_geometry():
     assert _agreement(f, f.context_depth[0]) == pytest.approx(_agreement(e, e.context_depth[0]), abs=0.05)
     assert _agreement(f, f.context_depth[0]) > 0.6
     assert_examples_equal(flip_example(f), e, atol=1e-6)
+
+
+def test_procedural_batch_fn_from_a_pool(tmp_path):
+    sampler = StepSampler(offset=100, global_batch=2)
+    fn = procedural_batch_fn(CFG, sampler, pool_dir=tmp_path / "pool", pool_size=3, num_workers=0)
+    assert len(list((tmp_path / "pool").glob("*.pt"))) == 3
+    first, again = fn(sampler.ids(0)), fn(sampler.ids(0))
+    assert torch.equal(first.context.images, again.context.images)
+    assert first.context.images.shape == (2, 2, 3, *CFG.size)
