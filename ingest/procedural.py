@@ -536,7 +536,8 @@ def _ring(rng, sb, cfg, params, turntable: bool) -> _Rig:
     H, W = cfg.size
     fov_min_side = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * min(H, W) / W))
     distance = bound / math.sin(math.radians(fov_min_side) / 2) * rng.uniform(0.75, 1.4)
-    elevation = math.radians(rng.uniform(-5, 50))
+    # Below the horizon only where nothing is under the object (a table or floor would be seen from below).
+    elevation = math.radians(rng.uniform(-5 if backdrop in ("dark", "plain") else 5, 50))
     span = math.radians(math.exp(rng.uniform(*np.log(cfg.orbit_span_deg))))
     azimuth0 = rng.uniform(0, 2 * math.pi)
     direction = rng.choice([-1.0, 1.0])
