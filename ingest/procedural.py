@@ -536,6 +536,8 @@ def _ring(rng, sb, cfg, params, turntable: bool) -> _Rig:
     H, W = cfg.size
     fov_min_side = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * min(H, W) / W))
     distance = bound / math.sin(math.radians(fov_min_side) / 2) * rng.uniform(0.75, 1.4)
+    # Wide lenses frame the object from close by; never from inside it.
+    distance = max(distance, 1.3 * _extent(sb, center))
     # Below the horizon only where nothing is under the object (a table or floor would be seen from below).
     elevation = math.radians(rng.uniform(-5 if backdrop in ("dark", "plain") else 5, 50))
     span = math.radians(math.exp(rng.uniform(*np.log(cfg.orbit_span_deg))))
@@ -573,6 +575,14 @@ def _ring(rng, sb, cfg, params, turntable: bool) -> _Rig:
         if backdrop == "room":
             lights = [_merge(lights[0], _point_lights(rng, np.array([distance, 3.0, distance])))] * len(params)
     return _Rig(sb, w2c, fov, lights, bg)
+
+
+def _extent(sb: _SceneBuilder, center: np.ndarray) -> float:
+    """Radius about ``center`` of a sphere holding every primitive built so far."""
+    reach = [np.linalg.norm(c - center) + np.linalg.norm(h) for c, _, h, _, _ in sb.boxes]
+    reach += [np.linalg.norm(c - center) + math.hypot(r, h) for c, _, r, h, _ in sb.cylinders]
+    reach += [np.linalg.norm(c - center) + r for c, _, r, _ in sb.spheres]
+    return float(max(reach, default=1.0))
 
 
 def _merge(a: Lights, b: Lights) -> Lights:
