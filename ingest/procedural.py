@@ -627,7 +627,7 @@ def _render_view(rig: _Rig, prims: Primitives, mats: Materials, atlas: Tensor, l
     for start in range(0, len(dirs_all), _RAY_CHUNK):
         dirs = dirs_all[start:start + _RAY_CHUNK]
         origins = eye.expand_as(dirs)
-        hits = cast(origins, dirs, prims)
+        hits = cast(eye, dirs, prims)  # one shared origin: a pinhole camera
         t_all.append(hits.t)
         if start < n_sub:
             albedo = sample_albedo(atlas, _ATLAS_GRID, hits, mats)

@@ -93,10 +93,19 @@ def _safe_inverse(d: Tensor) -> Tensor:
 
 
 def _to_local(origins: Tensor, dirs: Tensor, center: Tensor, rot: Tensor) -> tuple[Tensor, Tensor]:
-    """Rays ``(R, 3)`` into ``P`` local frames -> ``(R, P, 3)`` origins and directions."""
-    o = torch.einsum("ri,pij->rpj", origins, rot) - torch.einsum("pi,pij->pj", center, rot)
+    """Rays into ``P`` local frames -> origins ``(R, P, 3)`` (``(1, P, 3)`` for one shared origin
+    ``(3,)``, a pinhole camera: half the work) and directions ``(R, P, 3)``."""
+    if origins.ndim == 1:
+        o = ((origins - center)[:, None, :] @ rot)[:, 0][None]
+    else:
+        o = torch.einsum("ri,pij->rpj", origins, rot) - torch.einsum("pi,pij->pj", center, rot)
     d = torch.einsum("ri,pij->rpj", dirs, rot)
     return o, d
+
+
+def _pick(local: Tensor, rows: Tensor, k: Tensor) -> Tensor:
+    """Entries ``(rows, k)`` of ``(R, P, 3)``, or of a shared ``(1, P, 3)``."""
+    return local[0, k] if local.shape[0] == 1 else local[rows, k]
 
 
 def _box_t(o: Tensor, d: Tensor, half: Tensor, inside: Tensor) -> Tensor:
@@ -151,8 +160,9 @@ def _sphere_t(o: Tensor, d: Tensor, radius: Tensor) -> Tensor:
 
 
 def cast(origins: Tensor, dirs: Tensor, prims: Primitives) -> Hits:
-    """Closest hits of rays ``origins`` ``(R, 3)``, ``dirs`` ``(R, 3)`` (camera z = 1) with ``prims``."""
-    R = origins.shape[0]
+    """Closest hits of rays ``origins`` ``(R, 3)`` or one shared origin ``(3,)``, ``dirs`` ``(R, 3)``
+    (camera z = 1), with ``prims``."""
+    R = dirs.shape[0]
     nb, nc, ns = prims.box_center.shape[0], prims.cyl_center.shape[0], prims.sph_center.shape[0]
     ts = []
     if nb:
@@ -176,7 +186,7 @@ def cast(origins: Tensor, dirs: Tensor, prims: Primitives) -> Hits:
     sel = mask & (winner < nb)
     if sel.any():
         k = winner[sel]
-        p = ob[rows[sel], k] + t[sel, None] * db[rows[sel], k]
+        p = _pick(ob, rows[sel], k) + t[sel, None] * db[rows[sel], k]
         ratio = p.abs() / prims.box_half[k]
         axis = ratio.argmax(-1)
         sign = torch.sign(p.gather(1, axis[:, None])).squeeze(1)
@@ -194,7 +204,7 @@ def cast(origins: Tensor, dirs: Tensor, prims: Primitives) -> Hits:
     sel = mask & (winner >= nb) & (winner < nb + nc)
     if sel.any():
         k = winner[sel] - nb
-        p = oc[rows[sel], k] + t[sel, None] * dc[rows[sel], k]
+        p = _pick(oc, rows[sel], k) + t[sel, None] * dc[rows[sel], k]
         part = cyl_part[rows[sel], k]
         radial = torch.stack([p[:, 0], torch.zeros_like(p[:, 0]), p[:, 2]], -1)
         radial = radial / radial.norm(dim=-1, keepdim=True).clamp(min=1e-9)
@@ -210,7 +220,7 @@ def cast(origins: Tensor, dirs: Tensor, prims: Primitives) -> Hits:
     sel = mask & (winner >= nb + nc)
     if sel.any():
         k = winner[sel] - nb - nc
-        p = os_[rows[sel], k] + t[sel, None] * ds[rows[sel], k]
+        p = _pick(os_, rows[sel], k) + t[sel, None] * ds[rows[sel], k]
         n_local = p / p.norm(dim=-1, keepdim=True).clamp(min=1e-9)
         normal[sel] = torch.einsum("rj,rij->ri", n_local, prims.sph_rot[k])
         r = prims.sph_radius[k]
