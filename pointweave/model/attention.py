@@ -1,0 +1,332 @@
+"""§3.2 ray-to-point attention (eq. 1–2) and the five reliability cues of §3.3.
+
+For a target ray r_i = (o_i, d_i) and its candidate points j ∈ N_i (from :mod:`.knn`):
+
+* ray frame: origin o_i, depth axis d_i, e_x = normalize(d_i × up) (orthogonal to the
+  camera's up direction up = −y_cam), e_y = d_i × e_x, so (e_x, e_y, d_i) has the camera's
+  handedness (x right, y down, z forward at the image centre);
+* point coordinates x_ij = (p_j − o_i)ᵀe_x, y_ij = (p_j − o_i)ᵀe_y, t_ij = d_iᵀ(p_j − o_i);
+* eq. 1: g_ij = [x_ij, y_ij, t_ij − t⁰_i], h_ij = [d_i, x_ij e_x + y_ij e_y, n_jᵀd_i], where
+  t⁰_i is the depth of the nearest (smallest t) valid candidate;
+* eq. 2: s_ij = f_θ(γ(g_ij)), v_ij = b_j + A_j u_θ(γ(h_ij)),
+  α_ij = exp s_ij / (exp s_i∅ + Σ_k exp s_ik), z_i = Σ_j α_ij v_ij + α_i∅ v_∅.
+
+f_θ and u_θ are single linear layers. u_θ(γ(h_ij)) is evaluated as
+``W_d γ(d_i) + W_o γ(offset_ij) + W_c γ(cos_ij) + bias`` with W split by columns: the exact
+same linear map, but the d_i part is computed once per pixel instead of once per pair.
+
+Everything here runs in float32 with autocast disabled (the geometry and the softmax are
+the numerically delicate part); only the index selection (KNN) is non-differentiable.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ..presets import AttentionConfig
+
+__all__ = [
+    "PositionalEncoding",
+    "RayPointAttention",
+    "AttentionResult",
+    "ray_frame",
+    "aggregate_values",
+    "aggregate_values_reference",
+]
+
+
+def _safe_norm(x: Tensor, dim: int = -1, keepdim: bool = False, eps: float = 1e-20) -> Tensor:
+    """‖x‖ with a finite gradient at 0 (sqrt of the clamped squared norm)."""
+    return torch.sqrt((x * x).sum(dim, keepdim=keepdim).clamp_min(eps))
+
+
+class _ScaleByFrequencies(torch.autograd.Function):
+    """``(..., D) -> (..., D·L)``: x_d ω_k, with a matmul backward (the default sums over a tiny last dim)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, freqs: Tensor) -> Tensor:
+        ctx.save_for_backward(freqs)
+        return (x.unsqueeze(-1) * freqs).flatten(-2)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        (freqs,) = ctx.saved_tensors
+        L = freqs.numel()
+        return torch.matmul(g.reshape(*g.shape[:-1], g.shape[-1] // L, L), freqs), None
+
+
+class PositionalEncoding(nn.Module):
+    """γ(x) = [x, sin(ω_k x), cos(ω_k x)]_k per coordinate, ω_k = π·2^k, k = min_log2 … max_log2.
+
+    ``(..., D) -> (..., D · (1 + 2L))`` ordered [x (D), sin (D·L), cos (D·L)].
+    """
+
+    def __init__(self, min_log2: int, max_log2: int):
+        super().__init__()
+        freqs = math.pi * 2.0 ** torch.arange(min_log2, max_log2 + 1, dtype=torch.float32)
+        self.register_buffer("freqs", freqs, persistent=False)
+
+    @property
+    def num_freqs(self) -> int:
+        return int(self.freqs.numel())
+
+    def out_dim(self, d: int) -> int:
+        return d * (1 + 2 * self.num_freqs)
+
+    def forward(self, x: Tensor) -> Tensor:
+        a = _ScaleByFrequencies.apply(x, self.freqs.to(x.dtype))  # (..., D·L)
+        return torch.cat([x, torch.sin(a), torch.cos(a)], dim=-1)
+
+
+def ray_frame(dirs: Tensor, w2c: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-ray axes e_x, e_y ``(..., n, 3)`` for unit directions ``(..., n, 3)`` of camera ``w2c (..., 4, 4)``.
+
+    e_x = normalize(d × up) with up = −(camera y axis in world) is orthogonal to the camera's
+    up direction; e_y = d × e_x. A ray parallel to up (impossible for a pinhole camera, but
+    handled) falls back to the camera's x axis projected off d.
+    """
+    R = w2c[..., :3, :3]
+    up = -R[..., 1, :].unsqueeze(-2)  # (..., 1, 3)
+    right = R[..., 0, :].unsqueeze(-2)
+    ex = torch.cross(dirs, up.expand_as(dirs), dim=-1)
+    n = _safe_norm(ex, keepdim=True)
+    fallback = right - (right * dirs).sum(-1, keepdim=True) * dirs
+    fallback = fallback / _safe_norm(fallback, keepdim=True)
+    ex = torch.where(n > 1e-6, ex / n, fallback)
+    ey = torch.cross(dirs, ex, dim=-1)
+    return ex, ey
+
+
+def aggregate_values_reference(alpha: Tensor, u: Tensor, idx: Tensor, base: Tensor, mats: Tensor) -> Tensor:
+    """Σ_j α_ij (b_j + A_j u_ij), written exactly as eq. 2 (materializes v_ij; for tests).
+
+    alpha ``(B, n, K)``, u ``(B, n, K, R)``, idx ``(B, n, K)``, base ``(B, M, C)``, mats ``(B, M, C, R)``.
+    """
+    B, n, K = idx.shape
+    bidx = torch.arange(B, device=idx.device)[:, None, None]
+    b = base[bidx, idx]  # (B, n, K, C)
+    A = mats[bidx, idx]  # (B, n, K, C, R)
+    v = b + (A @ u.unsqueeze(-1)).squeeze(-1)  # v_ij = b_j + A_j u_ij
+    return (alpha.unsqueeze(-1) * v).sum(2)
+
+
+def _csr_weights(w: Tensor, pidx: Tensor, num_table_points: int) -> Tensor:
+    """CSR matrix S ``(n, (R+1)·M_tot)`` with row i holding w_ijr at column r·M_tot + j."""
+    n, K, R1 = w.shape
+    cols = (torch.arange(R1, device=w.device) * num_table_points).view(1, 1, R1) + pidx.unsqueeze(-1)
+    crow = torch.arange(0, n + 1, device=w.device, dtype=torch.long) * (K * R1)
+    return _csr(crow, cols.reshape(-1), w.reshape(-1), (n, R1 * num_table_points))
+
+
+def _csr(crow: Tensor, cols: Tensor, values: Tensor, size: tuple[int, int]) -> Tensor:
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": the ops used here are stable
+        warnings.simplefilter("ignore")
+        return torch.sparse_csr_tensor(crow, cols, values, size=size, check_invariants=False)
+
+
+class _SparseWeave(torch.autograd.Function):
+    """out_i = Σ_(j,r) w_ijr T[r, j] as a CSR sparse-dense product, with a sparse backward.
+
+    forward:  out = S T                      (S: n × (R+1)M, K(R+1) entries per row)
+    backward: ∂w_ijr = g_i · T[r, j]         (sampled dense-dense product on S's pattern)
+              ∂T = Sᵀ g                      (Sᵀ built in CSR by sorting the n·K pairs by point)
+    """
+
+    @staticmethod
+    def forward(ctx, w: Tensor, table: Tensor, pidx: Tensor) -> Tensor:
+        R1, Mt, C = table.shape
+        S = _csr_weights(w, pidx, Mt)
+        ctx.save_for_backward(w, table, pidx)
+        ctx.S = S
+        return torch.sparse.mm(S, table.reshape(R1 * Mt, C))
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        w, table, pidx = ctx.saved_tensors
+        S = ctx.S
+        R1, Mt, C = table.shape
+        n, K, _ = w.shape
+        g = g.contiguous()
+        grad_w = grad_t = None
+        if ctx.needs_input_grad[0]:
+            flat_t = table.reshape(R1 * Mt, C)
+            grad_w = torch.sparse.sampled_addmm(S, g, flat_t.t(), beta=0.0).values().reshape(n, K, R1)
+        if ctx.needs_input_grad[1]:
+            jp = pidx.reshape(-1)  # (P,) point of every pair
+            P = jp.numel()
+            order = torch.argsort(jp, stable=True)
+            rows_i = torch.div(order, K, rounding_mode="floor")  # pixel of every sorted pair
+            vals = w.reshape(P, R1)[order].t().contiguous().reshape(-1)  # (R+1)·P, r-major
+            cols = rows_i.repeat(R1)
+            counts = torch.bincount(jp, minlength=Mt)
+            start = torch.cumsum(counts, 0) - counts
+            crow = (torch.arange(R1, device=w.device).view(R1, 1) * P + start.view(1, Mt)).reshape(-1)
+            crow = torch.cat([crow, crow.new_tensor([R1 * P])])
+            St = _csr(crow, cols, vals, (R1 * Mt, n))
+            grad_t = torch.sparse.mm(St, g).reshape(R1, Mt, C)
+        return grad_w, grad_t, None
+
+
+def aggregate_values(alpha: Tensor, u: Tensor, idx: Tensor, table: Tensor) -> Tensor:
+    """Σ_j α_ij (b_j + A_j u_ij), without materializing v_ij.
+
+    ``table`` ``(R + 1, M_tot, C)`` stacks T[0, j] = b_j and T[r, j] = A_j[:, r−1] (points of the
+    whole batch, M_tot = B·M). With w_ij = [α_ij, α_ij u_ij] ∈ R^{R+1},
+    Σ_j α_ij v_ij = Σ_j Σ_r w_ijr T[r, j]: a sparse (n × (R+1)M_tot) by dense ((R+1)M_tot × C)
+    product, each row summed on its own (so chunking the pixels does not change the result).
+
+    alpha ``(B, n, K)``, u ``(B, n, K, R)``, idx ``(B, n, K)`` global point indices, distinct within a
+    row (the sampled product of the backward needs a pattern without repeats) -> ``(B, n, C)``.
+    On devices without sparse CSR kernels: gather + batched matmul.
+    """
+    B, n, K = idx.shape
+    R1, Mt, C = table.shape
+    w = torch.cat([alpha.unsqueeze(-1), alpha.unsqueeze(-1) * u], dim=-1)  # (B, n, K, R+1)
+    w = w.reshape(B * n, K, R1)
+    pidx = idx.reshape(B * n, K)
+    if table.device.type in ("cpu", "cuda"):
+        if torch.is_grad_enabled() and (w.requires_grad or table.requires_grad):
+            out = _SparseWeave.apply(w, table, pidx)
+        else:
+            out = torch.sparse.mm(_csr_weights(w, pidx, Mt), table.reshape(R1 * Mt, C))
+        return out.reshape(B, n, C)
+    g = F.embedding(pidx, table.permute(1, 0, 2).reshape(Mt, R1 * C)).reshape(B * n, K * R1, C)
+    return torch.bmm(w.reshape(B * n, 1, K * R1), g).reshape(B, n, C)
+
+
+@dataclass
+class AttentionResult:
+    """Per-ray outputs for a chunk of n rays, each ``(B, n, ...)``.
+
+    z: ``(B, n, C)`` the feature z_i (eq. 2). depth: d̂_i (§3.3). mass: Σ_j α_ij. entropy:
+    −Σ α log α over the K candidates and the background. gap: α_(1) − α_(2) of the point
+    weights. perp: ‖(x, y)‖ of the highest-weighted point. alpha: ``(B, n, K)``;
+    alpha_bg: α_i∅; count: number of valid candidates.
+    """
+
+    z: Tensor
+    depth: Tensor
+    mass: Tensor
+    entropy: Tensor
+    gap: Tensor
+    perp: Tensor
+    alpha: Tensor
+    alpha_bg: Tensor
+    count: Tensor
+
+
+class RayPointAttention(nn.Module):
+    """f_θ, u_θ, γ and the learned background slot (score s_∅, value v_∅)."""
+
+    def __init__(self, cfg: AttentionConfig, point_dim: int, rank: int):
+        super().__init__()
+        self.cfg = cfg
+        self.rank = rank
+        self.pe_len = PositionalEncoding(cfg.length_min_log2, cfg.length_max_log2)  # for g
+        self.pe_off = PositionalEncoding(cfg.offset_min_log2, cfg.offset_max_log2)  # sideways offset in h
+        self.pe_dir = PositionalEncoding(cfg.direction_min_log2, cfg.direction_max_log2)  # d_i and n_jᵀd_i
+        self.dim_g = self.pe_len.out_dim(3)
+        self.dim_d = self.pe_dir.out_dim(3)
+        self.dim_o = self.pe_off.out_dim(3)
+        self.dim_c = self.pe_dir.out_dim(1)
+        self.f_theta = nn.Linear(self.dim_g, 1)  # s_ij = f_θ(γ(g_ij))
+        self.u_theta = nn.Linear(self.dim_d + self.dim_o + self.dim_c, rank)  # u_θ(γ(h_ij)) ∈ R^R
+        self.bg_score = nn.Parameter(torch.zeros(()))  # s_∅
+        self.bg_value = nn.Parameter(torch.zeros(point_dim))  # v_∅
+        with torch.no_grad():
+            self.f_theta.weight.mul_(0.1)
+            self.u_theta.weight.mul_(0.1)
+
+    def forward(
+        self,
+        origins: Tensor,
+        dirs: Tensor,
+        ex: Tensor,
+        ey: Tensor,
+        idx: Tensor,
+        valid: Tensor,
+        positions: Tensor,
+        normals: Tensor,
+        table: Tensor,
+    ) -> AttentionResult:
+        """One chunk of rays.
+
+        Args:
+            origins, dirs, ex, ey: ``(B, n, 3)`` ray origin o_i, direction d_i and frame axes.
+            idx: ``(B, n, K)`` candidate indices into the M points (masked slots: any valid index).
+            valid: ``(B, n, K)`` bool.
+            positions: ``(B, M, 3)`` p_j; normals: ``(B, M, 3)`` n_j.
+            table: ``(R+1, B·M + K, C)`` [b_j; A_jᵀ] (see :func:`aggregate_values`), then K zero rows
+                (appended here if missing).
+        """
+        B, n, K = idx.shape
+        M = positions.shape[1]
+        with torch.autocast(device_type=origins.device.type, enabled=False):
+            origins, dirs, ex, ey = origins.float(), dirs.float(), ex.float(), ey.float()
+            positions, normals, table = positions.float(), normals.float(), table.float()
+            flat = idx.reshape(B, n * K, 1).expand(B, n * K, 3)
+            p = torch.gather(positions, 1, flat).reshape(B, n, K, 3)
+            nj = torch.gather(normals, 1, flat).reshape(B, n, K, 3)
+            # masked slots point at a real point (finite geometry); they are removed by the softmax
+            rel = p - origins.unsqueeze(2)  # p_j − o_i
+            x = (rel * ex.unsqueeze(2)).sum(-1)  # x_ij
+            y = (rel * ey.unsqueeze(2)).sum(-1)  # y_ij
+            t = (rel * dirs.unsqueeze(2)).sum(-1)  # t_ij
+            # t⁰_i: depth of the nearest valid candidate in front of the camera
+            big = torch.finfo(t.dtype).max
+            t0 = torch.where(valid, t, torch.full_like(t, big)).min(-1, keepdim=True).values
+            t0 = torch.where(valid.any(-1, keepdim=True), t0, torch.zeros_like(t0))
+            # eq. 1
+            g = torch.stack([x, y, t - t0], dim=-1)  # g_ij
+            offset = x.unsqueeze(-1) * ex.unsqueeze(2) + y.unsqueeze(-1) * ey.unsqueeze(2)  # x e_x + y e_y
+            cos = (nj * dirs.unsqueeze(2)).sum(-1, keepdim=True)  # n_jᵀ d_i
+            # eq. 2: scores
+            # s_ij = f_θ(γ(g_ij)), evaluated as a row-wise product-sum (a GEMV's result would depend
+            # on how many rows it is given, and so on the chunking)
+            s = (self.pe_len(g) * self.f_theta.weight[0]).sum(-1) + self.f_theta.bias[0]  # (B, n, K)
+            # u_θ(γ(h_ij)) with h = [d_i, offset_ij, cos_ij]: split the one linear map by columns
+            W = self.u_theta.weight
+            Wd, Wo, Wc = W.split([self.dim_d, self.dim_o, self.dim_c], dim=1)
+            u_pix = F.linear(self.pe_dir(dirs), Wd, self.u_theta.bias)  # (B, n, R), once per ray
+            u = u_pix.unsqueeze(2) + F.linear(self.pe_off(offset), Wo) + F.linear(self.pe_dir(cos), Wc)
+            # softmax over the candidates and the background slot
+            s_bg = self.bg_score.float().expand(B, n, 1)
+            logits = torch.cat([torch.where(valid, s, torch.full_like(s, -math.inf)), s_bg], dim=-1)
+            logp = torch.log_softmax(logits, dim=-1)
+            prob = logp.exp()
+            alpha, alpha_bg = prob[..., :K], prob[..., K]  # α_ij, α_i∅
+            # z_i = Σ_j α_ij v_ij + α_i∅ v_∅
+            # global point index b·M + j; masked slots point at K zero rows appended to the table
+            # (distinct per slot, so no row of the sparse matrix repeats a column)
+            gidx = idx + (torch.arange(B, device=idx.device) * M).view(B, 1, 1)
+            dummy = B * M + torch.arange(K, device=idx.device).view(1, 1, K)
+            if table.shape[1] < B * M + K:
+                table = torch.cat([table, table.new_zeros(table.shape[0], B * M + K - table.shape[1],
+                                                          table.shape[2])], dim=1)
+            z = aggregate_values(alpha, u, torch.where(valid, gidx, dummy), table)
+            z = z + alpha_bg.unsqueeze(-1) * self.bg_value.float()
+            # §3.3: d̂_i = Σ α_ij t_ij / (Σ α_ij + ε)
+            mass = alpha.sum(-1)
+            depth = (alpha * t).sum(-1) / (mass + self.cfg.weight_eps)
+            # cues: entropy over K + 1 slots, gap of the two largest point weights, perpendicular distance
+            full_valid = torch.cat([valid, torch.ones_like(valid[..., :1])], dim=-1)
+            safe_logp = torch.where(full_valid, logp, torch.zeros_like(logp))
+            entropy = -(prob * safe_logp).sum(-1)
+            if K >= 2:
+                top2 = torch.topk(alpha, 2, dim=-1).values
+                gap = top2[..., 0] - top2[..., 1]
+            else:
+                gap = alpha[..., 0]
+            top = alpha.argmax(-1, keepdim=True)
+            r = torch.sqrt((x * x + y * y).clamp_min(1e-20))
+            perp = torch.gather(r, -1, top).squeeze(-1)
+            any_valid = valid.any(-1)
+            perp = torch.where(any_valid, perp, torch.zeros_like(perp))
+        return AttentionResult(z=z, depth=depth, mass=mass, entropy=entropy, gap=gap, perp=perp,
+                               alpha=alpha, alpha_bg=alpha_bg, count=valid.sum(-1))

@@ -1,0 +1,279 @@
+"""PointWeave (§3): ``encode`` once per scene, ``render`` any number of target cameras.
+
+``encode(context) -> PointSet``      §3.1: backbone depth → points on the stride-4 grid → b_j, A_j, n_j
+``render(points, cameras) -> RenderOutput``
+    per target camera, per chunk of pixels:
+        KNN by projection (N_i)  →  ray-to-point attention (eq. 1–2: z_i, α)
+        →  d̂_i, x_i and the retrieval W (§3.3)  →  the five cues
+    then per target: Z̃ = [Z, cues] and W → φ_Z + φ_W (eq. 3) → NAFNet decoder → RGB.
+
+Only the per-pixel stages are chunked (their memory grows with K); the decoder sees the
+whole frame, so the result is identical whatever the chunk size.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ..cameras import Cameras, pixel_grid
+from ..errors import PointWeaveError
+from ..presets import ModelConfig, get_preset
+from ..views import Views
+from .attention import RayPointAttention, ray_frame
+from .backbone import DepthBackbone, depth_from_tau
+from .decoder import NAFDecoder
+from .knn import ProjectedPointIndex
+from .points import PointHeads, PointSet, lift_points
+from .retrieval import retrieval_views, retrieve_context
+
+__all__ = ["PointWeave", "RenderOutput", "NUM_CUES"]
+
+NUM_CUES = 5  # depth, point-attention mass, entropy, top-2 gap, perpendicular distance
+STAGE_CLOCK = time.perf_counter  # the clock of ``render(timings=...)`` (benchmarks may swap in process_time)
+
+
+@dataclass
+class RenderOutput:
+    """What ``render`` returns for T target cameras, each ``(B, T, ...)``.
+
+    Attributes:
+        image: ``(B, T, 3, H, W)`` decoder output (linear, not clamped: clamp to [0, 1] to display).
+        depth: ``(B, T, H, W)`` d̂, the attention-weighted distance along the unit ray (§3.3).
+        mass: ``(B, T, H, W)`` Σ_j α_ij, the point-attention mass (1 − background weight).
+        entropy: ``(B, T, H, W)`` entropy of the attention over candidates and background.
+        gap: ``(B, T, H, W)`` gap between the two largest point weights.
+        perp: ``(B, T, H, W)`` perpendicular distance of the highest-weighted point to the ray.
+        features: ``(B, T, C, H, W)`` Z, the attention feature map (eq. 2).
+        context: ``(B, T, 10, H, W)`` W, the retrieved colours, validity and occlusion (§3.3).
+        count: ``(B, T, H, W)`` number of valid candidates per pixel (≤ K).
+    """
+
+    image: Tensor
+    depth: Tensor
+    mass: Tensor
+    entropy: Tensor
+    gap: Tensor
+    perp: Tensor
+    features: Tensor
+    context: Tensor
+    count: Tensor
+
+    @property
+    def cues(self) -> Tensor:
+        """``(B, T, 5, H, W)``: [d̂, mass, entropy, gap, perp] as returned (raw)."""
+        return torch.stack([self.depth, self.mass, self.entropy, self.gap, self.perp], dim=2)
+
+
+def _chunks(n: int, chunk: int, min_tail: int = 16) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering ``range(n)``; a tail shorter than ``min_tail`` joins the previous
+    chunk (BLAS takes other code paths for a handful of rows, and the result must not depend on
+    the chunking)."""
+    bounds = [(s, min(n, s + chunk)) for s in range(0, n, chunk)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] < min_tail:
+        (a, _), (_, b) = bounds[-2], bounds[-1]
+        bounds[-2:] = [(a, b)]
+    return bounds
+
+
+class _Timer:
+    """Accumulates wall time per stage into a dict (synchronizing CUDA around each stage)."""
+
+    def __init__(self, sink: dict | None, device: torch.device):
+        self.sink = sink
+        self.cuda = device.type == "cuda"
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        if self.sink is None:
+            yield
+            return
+        if self.cuda:
+            torch.cuda.synchronize()
+        t0 = STAGE_CLOCK()
+        yield
+        if self.cuda:
+            torch.cuda.synchronize()
+        self.sink[name] = self.sink.get(name, 0.0) + STAGE_CLOCK() - t0
+
+
+class PointWeave(nn.Module):
+    """The PointWeave network. ``PointWeave("cpu")`` or ``PointWeave(get_preset("paper"))``."""
+
+    def __init__(self, cfg: ModelConfig | str = "paper"):
+        super().__init__()
+        if isinstance(cfg, str):
+            cfg = get_preset(cfg)
+        self.cfg = cfg
+        C, R = cfg.point_dim, cfg.rank
+        self.backbone = DepthBackbone(cfg.backbone, C, cfg.stride)
+        self.point_heads = PointHeads(C, R)
+        self.attention = RayPointAttention(cfg.attention, C, R)
+        self.decoder = NAFDecoder(cfg.decoder, C + NUM_CUES, 5 * cfg.context_views_for_retrieval)
+
+    # ------------------------------------------------------------------ introspection
+    def parameter_counts(self) -> dict[str, int]:
+        parts = {"backbone": self.backbone, "point heads": self.point_heads, "attention": self.attention,
+                 "decoder": self.decoder}
+        counts = {k: sum(p.numel() for p in m.parameters()) for k, m in parts.items()}
+        counts["total"] = sum(counts.values())
+        return counts
+
+    # ------------------------------------------------------------------ §3.1
+    def encode(self, context: Views) -> PointSet:
+        """Context views (normalized frame) -> :class:`PointSet`. Runs once per scene.
+
+        ``context.images`` ``(B, V, 3, H, W)`` with V ≥ 2 and H, W multiples of the stride;
+        ``context.cameras`` batch ``(B, V)``; ``context.near/far`` ``(B, V)``.
+        """
+        images = context.images
+        if images is None or images.ndim != 5 or images.shape[2] != 3:
+            raise PointWeaveError("encode needs context images of shape (B, V, 3, H, W)")
+        B, V, _, H, W = images.shape
+        s = self.cfg.stride
+        if V < 2:
+            raise PointWeaveError(f"PointWeave needs at least 2 context views, got {V}")
+        if H % s or W % s:
+            raise PointWeaveError(f"image size {H}x{W} must be a multiple of the stride {s}")
+        if (context.cameras.height, context.cameras.width) != (H, W):
+            raise PointWeaveError("context cameras' image size differs from the images'")
+        cams = context.cameras
+        near = context.near.to(images.device, torch.float32)
+        far = context.far.to(images.device, torch.float32)
+        if not bool(((near > 0) & (far > near)).all()):
+            raise PointWeaveError("need 0 < near < far for every context view")
+        out = self.backbone(images, cams, near, far)
+        h, w = H // s, W // s
+        mode = self.cfg.backbone.depth_sampling
+        depth_pts = depth_from_tau(out.tau_points, near[..., None, None], far[..., None, None], mode)
+        positions, dirs, view = lift_points(depth_pts, cams, s)  # p_j, n_j
+        q = out.point_features.permute(0, 1, 3, 4, 2).reshape(B, V * h * w, -1)  # q_j
+        base, mats = self.point_heads(q)  # b_j, A_j
+        colors = F.avg_pool2d(images.reshape(B * V, 3, H, W).float(), s)
+        colors = colors.reshape(B, V, 3, h, w).permute(0, 1, 3, 4, 2).reshape(B, V * h * w, 3)
+        return PointSet(
+            positions=positions,
+            base=base,
+            mats=mats,
+            dirs=dirs,
+            colors=colors,
+            confidence=out.confidence.reshape(B, V * h * w).float(),
+            source_view=view,
+            images=images,
+            cameras=cams,
+            depths=out.depth,
+            near=near,
+            far=far,
+            coarse_depths=out.coarse_depth,
+        )
+
+    # ------------------------------------------------------------------ §3.2–3.3
+    def render(
+        self,
+        points: PointSet,
+        target_cameras: Cameras,
+        K: int | None = None,
+        chunk: int | None = None,
+        timings: dict | None = None,
+        knn_backend: str = "auto",
+    ) -> RenderOutput:
+        """Render target cameras from a point set.
+
+        Args:
+            points: from :meth:`encode`.
+            target_cameras: batch ``(B, T)`` (or ``(B,)`` for T = 1), in the same normalized frame;
+                their ``height``/``width`` set the output size.
+            K: candidates per ray (default: the preset's, 20); any K ≥ 1 works at render time.
+            chunk: target pixels per chunk of the per-pixel stages (default: the preset's; at
+                least 16). The result does not depend on it, bit for bit.
+            timings: if given, wall seconds per stage ("knn", "attention", "retrieval", "decoder")
+                are added to it.
+            knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
+        """
+        cfg = self.cfg
+        K = int(K or cfg.knn_k)
+        chunk = max(16, int(chunk or cfg.render_chunk))  # >= 16 rows keeps BLAS on one code path
+        if K < 1:
+            raise PointWeaveError(f"K and chunk must be >= 1, got K={K}, chunk={chunk}")
+        cams = target_cameras
+        if cams.K.ndim == 3:
+            cams = cams.reshape(cams.K.shape[0], 1)
+        B, T = cams.batch_shape
+        if B != points.batch_size:
+            raise PointWeaveError(f"{B} target camera batches for a point set of batch {points.batch_size}")
+        dev = points.device
+        cams = cams.to(device=dev)
+        H, W = cams.height, cams.width
+        C, R, M = cfg.point_dim, cfg.rank, points.num_points
+        timer = _Timer(timings, dev)
+        eps = cfg.attention.depth_eps
+
+        # [b_j; A_j^T] per point for the aggregation (see attention.aggregate_values)
+        table = torch.cat([points.base.float().unsqueeze(1), points.mats.float().permute(0, 3, 1, 2)], dim=1)
+        table = table.transpose(0, 1).reshape(R + 1, B * M, C)
+        table = torch.cat([table, table.new_zeros(R + 1, K, C)], dim=1)  # K zero rows for masked slots
+        log_depths = torch.log(points.depths.float().clamp_min(1e-12)).unsqueeze(2)
+        views = retrieval_views(points.num_views, cfg.context_views_for_retrieval)
+        pix = pixel_grid(H, W, device=dev, dtype=torch.float32).reshape(-1, 2)
+        N = H * W
+
+        images, depths, masses, ents, gaps, perps, feats, ctxs, counts = ([] for _ in range(9))
+        for ti in range(T):
+            cam = cams[:, ti]  # batch (B,)
+            with timer("knn"), torch.no_grad():
+                uv, z = cam.project(points.positions.detach().float())
+                in_front = z > eps
+                index = [ProjectedPointIndex(uv[b], in_front[b], backend=knn_backend) for b in range(B)]
+            origins, dirs = cam.rays()
+            origins = origins.reshape(B, N, 3).float()
+            dirs = dirs.reshape(B, N, 3).float()
+            ex, ey = ray_frame(dirs, cam.w2c.float())
+            parts: dict[str, list[Tensor]] = {k: [] for k in ("z", "cues", "w", "depth", "count")}
+            for s0, s1 in _chunks(N, chunk):
+                with timer("knn"):
+                    found = [ix.query(pix[s0:s1], K) for ix in index]
+                    idx = torch.stack([f[0] for f in found])  # (B, n, K)
+                    valid = torch.stack([f[1] for f in found])
+                with timer("attention"):
+                    res = self.attention(origins[:, s0:s1], dirs[:, s0:s1], ex[:, s0:s1], ey[:, s0:s1], idx, valid,
+                                         points.positions, points.dirs, table)
+                with timer("retrieval"):
+                    x = origins[:, s0:s1] + res.depth.unsqueeze(-1) * dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
+                    wmap = retrieve_context(x, points.images, points.cameras, log_depths, views,
+                                            clip=cfg.decoder.occlusion_clip)
+                parts["z"].append(res.z)
+                parts["cues"].append(torch.stack([res.depth, res.mass, res.entropy, res.gap, res.perp], -1))
+                parts["w"].append(wmap)
+                parts["count"].append(res.count)
+            z = torch.cat(parts["z"], 1).reshape(B, H, W, C).permute(0, 3, 1, 2)
+            cues = torch.cat(parts["cues"], 1).reshape(B, H, W, NUM_CUES).permute(0, 3, 1, 2)
+            wmap = torch.cat(parts["w"], 1).reshape(B, H, W, -1).permute(0, 3, 1, 2)
+            count = torch.cat(parts["count"], 1).reshape(B, H, W)
+            with timer("decoder"):
+                # Z̃ = [Z, cues]; the depth cue enters as log d̂ (bounded, a shift under rescaling)
+                dec_cues = torch.cat([torch.log(cues[:, :1].clamp_min(1e-6)), cues[:, 1:]], dim=1)
+                rgb = self.decoder(torch.cat([z, dec_cues], dim=1), wmap)
+            images.append(rgb)
+            depths.append(cues[:, 0])
+            masses.append(cues[:, 1])
+            ents.append(cues[:, 2])
+            gaps.append(cues[:, 3])
+            perps.append(cues[:, 4])
+            feats.append(z)
+            ctxs.append(wmap)
+            counts.append(count)
+        st = lambda xs: torch.stack(xs, dim=1)
+        return RenderOutput(image=st(images), depth=st(depths), mass=st(masses), entropy=st(ents), gap=st(gaps),
+                            perp=st(perps), features=st(feats), context=st(ctxs), count=st(counts))
+
+    def forward(self, context: Views, target_cameras: Cameras, K: int | None = None,
+                chunk: int | None = None) -> tuple[PointSet, RenderOutput]:
+        """encode + render, for training."""
+        points = self.encode(context)
+        return points, self.render(points, target_cameras, K=K, chunk=chunk)

@@ -1,0 +1,208 @@
+"""Typed model presets: ``paper`` (the paper's sizes) and ``cpu`` (trainable on 2 CPU cores).
+
+A preset is a :class:`ModelConfig`, a tree of plain dataclasses whose defaults are the
+paper's values (§3, §4 "Implementation details"). ``get_preset(name)`` returns a fresh copy
+that callers may change with :func:`dataclasses.replace`; ``describe_preset(name)`` is what
+``pointweave info --preset NAME`` prints.
+
+Why the ``cpu`` widths are what they are (measured on this project's 2-core CPU, torch 2.13,
+see the numbers in ``scripts/bench_model.py`` and the docstring of :data:`CPU`): the
+paper's C = 32, R = 8, K = 20 and stride 4 are kept, so the point interface and the
+ray-to-point attention are the paper's exactly; only the backbone and the decoder get narrower.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+from .errors import PointWeaveError
+
+__all__ = [
+    "BackboneConfig",
+    "AttentionConfig",
+    "DecoderConfig",
+    "ModelConfig",
+    "PRESETS",
+    "get_preset",
+    "describe_preset",
+    "preset_names",
+]
+
+
+@dataclass
+class BackboneConfig:
+    """DepthSplat-style multi-view depth network (anchors.md §3), trained from scratch.
+
+    Attributes:
+        cnn_channels: widths of the UniMatch-style CNN stages (1/2, 1/2, 1/4 resolution).
+        feature_channels: width F of the 1/4-resolution features fed to the transformer.
+        transformer_layers: number of (self-attention, cross-attention + FFN) blocks.
+        ffn_expansion: FFN hidden width as a multiple of 2F (DepthSplat: 4, i.e. 8F).
+        attn_splits: windows per image side for the Swin-style window attention (1 = global).
+        num_depth_candidates: D, plane-sweep candidates per view between its near and far.
+        depth_sampling: ``"log"`` (ReSplat: uniform in log depth) or ``"inverse"``
+            (DepthSplat: uniform in inverse depth).
+        local_mv_match: for V > 3 each view matches only its nearest cameras (DepthSplat: 2).
+        regressor_channels: width of the 2D U-Net cost-volume regressor.
+        regressor_levels: resolution levels of that U-Net (attention across views at the lowest).
+        upsampler_channels: width of the DPT-style upsampler to full-resolution depth.
+        point_feature_hidden: hidden width of the head producing each point's feature q_j.
+    """
+
+    cnn_channels: tuple[int, int, int] = (64, 96, 128)
+    feature_channels: int = 128
+    transformer_layers: int = 6
+    ffn_expansion: int = 4
+    attn_splits: int = 2
+    num_depth_candidates: int = 128
+    depth_sampling: Literal["log", "inverse"] = "log"
+    local_mv_match: int = 2
+    regressor_channels: int = 128
+    regressor_levels: int = 3
+    upsampler_channels: int = 64
+    point_feature_hidden: int = 128
+
+
+@dataclass
+class AttentionConfig:
+    """Ray-to-point attention (§3.2) and the positional encoding γ.
+
+    γ(x) = [x, sin(ω_k x), cos(ω_k x)] per coordinate with ω_k = π · 2^k for k in
+    ``[min_log2, max_log2]``. The frame is the normalized one (LagerNVS: the context cameras
+    lie within 1/1.35 ≈ 0.74 units of each other, depths are O(0.1 … 10)), so:
+
+    * lengths in g = [x, y, t − t⁰] use k = −1 … 6: periods from 4 units (depth gaps across
+      the scene) down to 1/64 ≈ 0.016 units; cos(ω x) ≈ 1 − ω²x²/2 then gives f_θ a quadratic
+      bump of width ≈ 0.005 units, the footprint of a pixel at depth ≈ 1 for a 256-pixel image
+      with a 50° field of view, and the identity term x carries anything beyond 4 units linearly;
+    * the sideways offset x e_x + y e_y in h uses k = −1 … 4 (it only modulates appearance);
+    * unit quantities (the ray direction d_i and the cosine n_jᵀd_i, all in [−1, 1]) use
+      k = 0 … 3.
+    """
+
+    length_min_log2: int = -1
+    length_max_log2: int = 6
+    offset_min_log2: int = -1
+    offset_max_log2: int = 4
+    direction_min_log2: int = 0
+    direction_max_log2: int = 3
+    depth_eps: float = 1e-6  # points with target z-depth <= this are never candidates
+    weight_eps: float = 1e-6  # ε in d̂ = Σ α t / (Σ α + ε)
+
+
+@dataclass
+class DecoderConfig:
+    """φ_Z, φ_W (eq. 3) and the NAFNet-style U-Net decoder (anchors.md §7)."""
+
+    width: int = 96
+    enc_blocks: tuple[int, ...] = (1, 1, 2)
+    middle_blocks: int = 2
+    dec_blocks: tuple[int, ...] = (1, 1, 1)
+    occlusion_clip: float = 5.0  # |log-depth difference| is clamped to this
+
+
+@dataclass
+class ModelConfig:
+    """Everything that fixes a PointWeave network's shape.
+
+    Attributes:
+        name: preset name (stored in checkpoints).
+        point_dim: C, width of b_j and of the attention feature z_i.
+        rank: R, columns of A_j and size of the per-ray appearance code u_θ.
+        knn_k: K, candidates per target ray (changeable at render time).
+        stride: points are lifted on a stride-``stride`` pixel grid (M = V·H/s·W/s).
+        context_views_for_retrieval: V_c, colours are fetched from the first and last views.
+        render_chunk: default number of target pixels processed at once.
+    """
+
+    name: str = "paper"
+    point_dim: int = 32
+    rank: int = 8
+    knn_k: int = 20
+    stride: int = 4
+    context_views_for_retrieval: int = 2
+    render_chunk: int = 8192
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    attention: AttentionConfig = field(default_factory=AttentionConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelConfig:
+        data = dict(data)
+        bb = dict(data.pop("backbone", {}))
+        for key in ("cnn_channels",):
+            if key in bb:
+                bb[key] = tuple(bb[key])
+        dec = dict(data.pop("decoder", {}))
+        for key in ("enc_blocks", "dec_blocks"):
+            if key in dec:
+                dec[key] = tuple(dec[key])
+        att = dict(data.pop("attention", {}))
+        return cls(**data, backbone=BackboneConfig(**bb), attention=AttentionConfig(**att),
+                   decoder=DecoderConfig(**dec))
+
+
+#: The paper's model: C = 32, R = 8, K = 20, stride 4, DepthSplat-small-sized backbone
+#: (UniMatch CNN 64/96/128 → 128, 6 transformer blocks with 2×2 windows, D = 128 candidates,
+#: a 128-wide U-Net regressor, a 64-wide DPT-style upsampler), a 96-wide NAFNet decoder of
+#: ≈ 15.2 M parameters (Table 6a). DepthSplat-small's monocular DINOv2 ViT-S is left out:
+#: it is a pretrained prior, and without its weights it would be 21 M untrained parameters.
+PAPER = ModelConfig()
+
+#: Trainable on a 2-core CPU at 64–128 px. Same C, R, K and stride as the paper; the backbone
+#: is the same design at a third to a half of the widths (CNN 32/48/64 → 64, 2 transformer
+#: blocks, D = 32 log-depth candidates, as the prototype's 32 that worked, 48-wide regressor)
+#: and the decoder a 32-wide, two-level NAFNet. See the module docstring for the measurements.
+CPU = ModelConfig(
+    name="cpu",
+    backbone=BackboneConfig(
+        cnn_channels=(32, 48, 64),
+        feature_channels=64,
+        transformer_layers=2,
+        ffn_expansion=2,
+        attn_splits=2,
+        num_depth_candidates=32,
+        depth_sampling="log",
+        regressor_channels=48,
+        regressor_levels=3,
+        upsampler_channels=24,
+        point_feature_hidden=64,
+    ),
+    decoder=DecoderConfig(width=32, enc_blocks=(1, 1), middle_blocks=2, dec_blocks=(1, 1)),
+)
+
+PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU}
+
+
+def preset_names() -> list[str]:
+    return sorted(PRESETS)
+
+
+def get_preset(name: str) -> ModelConfig:
+    """A fresh copy of preset ``name``; :class:`PointWeaveError` naming the valid ones otherwise."""
+    if name not in PRESETS:
+        raise PointWeaveError(f"unknown model preset {name!r}; valid presets: {', '.join(preset_names())}")
+    return copy.deepcopy(PRESETS[name])
+
+
+def describe_preset(name: str) -> str:
+    """Parameter counts per part of preset ``name`` (built on the meta device: no memory, no time)."""
+    import torch
+
+    from .model import PointWeave
+
+    cfg = get_preset(name)
+    with torch.device("meta"):
+        model = PointWeave(cfg)
+    counts = model.parameter_counts()
+    lines = [f"preset {name}: C={cfg.point_dim} R={cfg.rank} K={cfg.knn_k} stride={cfg.stride} "
+             f"D={cfg.backbone.num_depth_candidates} ({cfg.backbone.depth_sampling} depth) "
+             f"decoder width={cfg.decoder.width}"]
+    for part, n in counts.items():
+        lines.append(f"  {part:<12} {n:>12,d}  ({n / 1e6:.2f} M)")
+    return "\n".join(lines)
