@@ -3,15 +3,18 @@
     python scripts/bench_data.py [--sizes 64 128 256] [--samples 12] [--workers 2] [--json out.json]
 
 Prints one JSON object and a table. Generation is timed single-threaded (as in a data-loader
-worker) for 3-view samples (2 context + 1 target). Throughput is samples/s delivered as
-collated batches of 4 by: in-process generation, DataLoader workers generating on the fly,
-and a pre-generated pool read in process and by workers.
+worker) for 3-view samples (2 context + 1 target). Throughput is steady-state samples/s
+delivered as collated batches of 4 (after the first batch, whose wait is reported apart) by:
+in-process generation, DataLoader workers generating on the fly, and a pre-generated pool
+read in process and by workers. The machine's load average is recorded: on a shared 2-core
+machine every number here moves with what else runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -46,17 +49,20 @@ def time_generation(size: int, samples: int) -> dict:
             "max_s": max(times), "per_regime_mean_s": {k: statistics.mean(v) for k, v in sorted(per_regime.items())}}
 
 
-def throughput(dataset, num_workers: int, batches: int) -> float:
-    """Samples per second delivered as batches (worker start-up included, as a short run sees it)."""
-    sampler = StepSampler(offset=1, global_batch=BATCH, num_steps=batches)
+def throughput(dataset, num_workers: int, batches: int) -> tuple[float, float]:
+    """Steady-state samples per second delivered as batches (after the first batch), and the
+    seconds until the first batch (worker start-up included)."""
+    sampler = StepSampler(offset=1, global_batch=BATCH, num_steps=batches + 1)
     start = time.perf_counter()
     if num_workers == 0:
-        for ids in sampler:
-            collate([dataset[i] for i in ids])
+        stream = (collate([dataset[i] for i in ids]) for ids in sampler)
     else:
-        for _ in make_loader(dataset, sampler, num_workers=num_workers):
-            pass
-    return batches * BATCH / (time.perf_counter() - start)
+        stream = iter(make_loader(dataset, sampler, num_workers=num_workers))
+    next(stream)
+    first = time.perf_counter()
+    for _ in stream:
+        pass
+    return batches * BATCH / (time.perf_counter() - first), first - start
 
 
 def compare_pool(size: int, batches: int, workers: int) -> dict:
@@ -64,19 +70,19 @@ def compare_pool(size: int, batches: int, workers: int) -> dict:
     fly = ProceduralDataset(cfg)
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        build_pool(Path(tmp) / "pool", cfg, range(1, batches * BATCH + 1), num_workers=workers, progress=False)
+        build_pool(Path(tmp) / "pool", cfg, range(1, (batches + 1) * BATCH + 1), num_workers=workers,
+                   progress=False)
         build_s = time.perf_counter() - start
         pool = PoolDataset(Path(tmp) / "pool")
         bytes_per_sample = sum(f.stat().st_size for f in pool.files) / len(pool.files)
-        result = {
-            "size": size, "batch": BATCH, "workers": workers,
-            "fly_in_process_samples_per_s": throughput(fly, 0, batches),
-            "fly_workers_samples_per_s": throughput(fly, workers, batches),
-            "pool_in_process_samples_per_s": throughput(pool, 0, batches),
-            "pool_workers_samples_per_s": throughput(pool, workers, batches),
-            "pool_build_s_per_sample": build_s / (batches * BATCH),
-            "pool_bytes_per_sample": bytes_per_sample,
-        }
+        result = {"size": size, "batch": BATCH, "workers": workers,
+                  "pool_build_s_per_sample": build_s / ((batches + 1) * BATCH),
+                  "pool_bytes_per_sample": bytes_per_sample}
+        for name, dataset in (("fly", fly), ("pool", pool)):
+            for mode, n in (("in_process", 0), ("workers", workers)):
+                rate, first = throughput(dataset, n, batches)
+                result[f"{name}_{mode}_samples_per_s"] = rate
+                result[f"{name}_{mode}_first_batch_s"] = first
     return result
 
 
@@ -94,9 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     texture_bank(0)
     bank_s = time.perf_counter() - start
-    report = {"torch_threads": 1, "texture_bank_build_s": bank_s,
+    report = {"torch_threads": 1, "texture_bank_build_s": bank_s, "load_average_at_start": os.getloadavg()[0],
               "generation": [time_generation(s, max(2, args.samples * 64 // s)) for s in args.sizes],
               "throughput": [compare_pool(s, args.batches, args.workers) for s in args.pool_sizes]}
+    report["load_average_at_end"] = os.getloadavg()[0]
     text = json.dumps(report, indent=1)
     print(text)
     if args.json:
