@@ -17,6 +17,7 @@ Stages (each timed in the report and shown with a progress bar):
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 import tempfile
@@ -70,6 +71,11 @@ class SfMConfig:
     # the matching time (78 s vs 28 s on templeRing), so it is opt-in.
     guided_matching: bool = False
     relaxed_retry: bool = True
+    # A final bundle adjustment that also refines the principal point, for cameras shared by at
+    # least this many registered photos (0: never). templeRing (47 photos, true principal point
+    # 18 px off-centre): median rotation error 0.78° -> 0.19°; templeSparseRing (16 photos) would go
+    # 0.83° -> 1.67° (too little data pins it down), hence the threshold.
+    principal_point_min_images: int = 30
     seed: int = 0
     num_threads: int = -1
     near_far: NearFarConfig = field(default_factory=NearFarConfig)
@@ -367,6 +373,34 @@ def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
     return best
 
 
+def _refine_principal_point(best: pycolmap.Reconstruction, config: SfMConfig,
+                            report: IngestReport) -> pycolmap.Reconstruction:
+    """Final BA with the principal point free when every camera is shared by enough registered
+    photos; a result with the point more than 10 % of the image off-centre is rejected as
+    implausible and the reconstruction from before is kept."""
+    per_camera: dict[int, int] = {}
+    for image in best.images.values():
+        if image.has_pose:
+            per_camera[image.camera_id] = per_camera.get(image.camera_id, 0) + 1
+    report.details["principal_point_refined"] = False
+    if (config.intrinsics is not None or not config.principal_point_min_images
+            or min(per_camera.values()) < config.principal_point_min_images):
+        return best
+    refined = copy.deepcopy(best)
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_principal_point = True
+    options.print_summary = False
+    pycolmap.bundle_adjustment(refined, options)
+    for camera in refined.cameras.values():
+        off = max(abs(camera.principal_point_x / camera.width - 0.5),
+                  abs(camera.principal_point_y / camera.height - 0.5))
+        if off > 0.1:
+            report.warn(f"principal-point refinement moved it {100 * off:.0f}% off-centre; kept the centred one")
+            return best
+    report.details["principal_point_refined"] = True
+    return refined
+
+
 # ------------------------------------------------------------------------------- stage 5-6
 def _undistort(best: pycolmap.Reconstruction, image_dir: Path, work: Path,
                progress: bool = True) -> tuple[pycolmap.Reconstruction, Path]:
@@ -465,6 +499,8 @@ def _reconstruct(paths, out, config, overwrite, report, source, ordered) -> tupl
                 f"{source}: SfM registered {registered} of {len(prepared)} images; the photos do not overlap "
                 "enough to be posed together. Try: photos taken closer together (>= 60% overlap between "
                 "neighbours), --matching exhaustive, a larger --max-image-size, or known --intrinsics")
+        with report.stage("map"):
+            best = _refine_principal_point(best, config, report)
         report.images_registered = registered
         report.mean_reprojection_error_px = round(float(best.compute_mean_reprojection_error()), 4)
         report.num_points = int(best.num_points3D())

@@ -215,3 +215,25 @@ def test_sfm_registers_unordered_flickr_photos_of_mixed_sizes(tmp_path):
     assert report.images_registered >= 8 and report.images_found == 10, report.details["mapping_attempts"]
     assert report.details["matching"] == "exhaustive" and report.details["num_cameras"] >= 2
     assert all(v.near is not None and v.far > v.near for v in scene.views)
+
+
+@pytest.mark.parametrize("frames", [32, 16])
+def test_principal_point_is_refined_only_for_well_observed_shared_cameras(frames):
+    from ingest.photos import _refine_principal_point
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_frames_per_rig, options.num_points3D = 1, frames, 300
+    options.camera_params = [1280.0, 560.0, 400.0, 0.0]  # principal point 48 px, 16 px off-centre
+    rec = pycolmap.synthesize_dataset(options)
+    (camera_id,) = list(rec.cameras)
+    camera = rec.cameras[camera_id]
+    camera.params = np.array([1280.0, 512.0, 384.0, 0.0])  # what SfM starts from: the centre
+    report = IngestReport(source="synthetic", format="photos")
+    out = _refine_principal_point(rec, SfMConfig(progress=False), report)
+    refined = out.cameras[camera_id]
+    if frames >= SfMConfig().principal_point_min_images:
+        assert report.details["principal_point_refined"]
+        assert abs(refined.principal_point_x - 560) < 3 and abs(refined.principal_point_y - 400) < 3
+        assert rec.cameras[camera_id].principal_point_x == 512  # the input is left untouched
+    else:
+        assert not report.details["principal_point_refined"] and out is rec

@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sfm.add_argument("--intrinsics", type=_intrinsics, default=None, metavar="FX,FY,CX,CY",
                      help="known pinhole intrinsics in pixels of the input photos (held fixed)")
     sfm.add_argument("--camera-per-image", action="store_true", help="never share intrinsics between photos")
+    sfm.add_argument("--fixed-principal-point", action="store_true",
+                     help="never refine the principal point (default: refined for cameras shared by >= 30 photos)")
     sfm.add_argument("--seed", type=int, default=0)
     sfm.add_argument("--verbose-colmap", action="store_true", help="show COLMAP's own log")
     vid = parser.add_argument_group("video")
@@ -62,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     progress = not args.quiet
     sfm = SfMConfig(max_image_size=args.max_image_size, matching=args.matching, camera_model=args.camera_model,
                     intrinsics=args.intrinsics, camera_per_image=args.camera_per_image, seed=args.seed,
+                    **({"principal_point_min_images": 0} if args.fixed_principal_point else {}),
                     progress=progress, verbose=args.verbose_colmap,
                     **({"working_size": args.resolution} if args.resolution else {}))
     video = VideoConfig(max_frames=args.max_frames, blur_fraction=args.blur_fraction, stride=args.frame_stride)
