@@ -16,6 +16,9 @@ PHOTOS=${PHOTOS:-examples/demo_photos}
 FRAMES=${FRAMES:-60}
 SIZE=${SIZE:-192x144}
 FPS=${FPS:-24}
+# The photos follow an arc through a room: a spline through them stays where they looked
+# (auto would orbit the room and look at walls no photo saw).
+TRAJECTORY=${TRAJECTORY:-interpolate}
 SEED=${SEED:-0}
 
 start=$(date +%s)
@@ -32,7 +35,7 @@ fi
 
 echo "== 2/2 pointweave flythrough (pycolmap ingest, encode once, render $FRAMES frames at $SIZE)"
 "$PY" -m pipelines.cli flythrough "$PHOTOS" -o "$OUT/demo.mp4" --ply "$OUT/demo_points.ply" \
-  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --fps "$FPS" --overwrite "${weights[@]}"
+  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --fps "$FPS" --trajectory "$TRAJECTORY" --overwrite "${weights[@]}"
 
 "$PY" - "$OUT/demo.mp4" <<'PY'
 import sys

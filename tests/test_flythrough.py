@@ -105,6 +105,11 @@ def test_render_from_ply_reproduces_the_flythrough(flythrough):
     b = decode(out).astype(np.int16)
     assert a.shape == b.shape
     assert np.abs(a - b).max() <= 1  # same rendered frames; the codec is deterministic to a level
+    # without a camera file: the sidecar names the Scene, so the same auto trajectory comes back
+    rc = main(["render", "--points", str(flythrough / "points.ply"), "-o", str(flythrough / "auto.mp4"),
+               "--untrained", "--frames", str(FRAMES), "--size", SIZE, "--quiet", "--fps", "12"])
+    assert rc == 0
+    assert np.abs(decode(flythrough / "auto.mp4").astype(np.int16) - a).max() <= 1
 
 
 def test_existing_output_refused(flythrough, scene_dir, capsys):

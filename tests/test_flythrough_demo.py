@@ -23,15 +23,15 @@ def check_demo(out: Path, frames_expected: int | None = None) -> None:
     assert info["codec"] == "h264" and info["frames"] >= 2
     if frames_expected is not None:
         assert info["frames"] == frames_expected
-    reader = imageio_ffmpeg.read_frames(str(video), pix_fmt="gray")
+    reader = imageio_ffmpeg.read_frames(str(video))
     meta = next(reader)
     w, h = meta["size"]
-    frames = np.stack([np.frombuffer(f, np.uint8).reshape(h, w) for f in reader]).astype(np.float32) / 255
+    frames = np.stack([np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader]).astype(np.float32) / 255
     assert len(frames) == info["frames"]
-    assert frames.std(axis=(1, 2)).min() > 1e-3, "a constant frame"
-    steps = np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2))
+    assert frames.std(axis=(1, 2, 3)).min() > 1e-3, "a constant frame"
+    steps = np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2, 3))
     assert steps.max() > 1e-4, "the frames do not change"
-    assert steps.max() < 0.2, f"a jump between consecutive frames (mean |diff| {steps.max():.3f})"
+    assert steps.max() < 0.1, f"a jump between consecutive frames (mean |diff| {steps.max():.3f})"
     assert (out / "demo_contact.png").is_file()
     from pointweave.ply import load_ply
 
