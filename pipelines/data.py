@@ -36,7 +36,7 @@ from ingest.procedural import ProceduralConfig, Sample, generate_sample
 from ingest.procedural_textures import texture_bank
 from pointweave.atomic import atomic_file
 from pointweave.cameras import Cameras
-from pointweave.errors import PointWeaveError, SceneError
+from pointweave.errors import DegenerateCamerasError, PointWeaveError, SceneError
 from pointweave.normalize import normalize_poses
 from pointweave.scene import Scene
 from pointweave.views import Views, prepare_views
@@ -332,8 +332,14 @@ class SceneDataset(Dataset):
     def __getitem__(self, item_id: int) -> Example:
         scene = self.scenes[int(item_id) % len(self.scenes)]
         rng = np.random.default_rng([self.seed, int(item_id)])
-        context, targets = self.pick_views(scene, rng)
-        ctx, tgt, sim = prepare_views(scene, context, targets, self.size)
+        for attempt in range(8):  # a draw whose context cameras coincide is redrawn, deterministically
+            context, targets = self.pick_views(scene, rng)
+            try:
+                ctx, tgt, sim = prepare_views(scene, context, targets, self.size)
+                break
+            except DegenerateCamerasError:
+                if attempt == 7:
+                    raise
         H, W = self.size
 
         def depths(indices: list[int]) -> Tensor | None:

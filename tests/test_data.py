@@ -225,3 +225,17 @@ def test_procedural_batch_fn_from_a_pool(tmp_path):
     first, again = fn(sampler.ids(0)), fn(sampler.ids(0))
     assert torch.equal(first.context.images, again.context.images)
     assert first.context.images.shape == (2, 2, 3, *CFG.size)
+
+
+def test_scene_dataset_redraws_coincident_context_cameras(tmp_path):
+    from pointweave.scene import Scene
+
+    write_scene(5, tmp_path / "scene", ProceduralConfig(size=(16, 16), supersample=1), num_views=3)
+    scene = Scene.load(tmp_path / "scene")
+    scene.views[1].w2c = scene.views[0].w2c.copy()  # views 0 and 1 taken from the same spot
+    scene.save()
+    ds = SceneDataset([tmp_path / "scene"], size=(16, 16), num_context=2, num_target=0, gap=(1, 2))
+    for i in range(12):
+        e = ds[i]
+        centres = camera_centers(e.context_w2c.double())
+        assert (centres[1] - centres[0]).norm() > 0.1
