@@ -83,7 +83,8 @@ class FlythroughConfig:
         fps: video frame rate.
         size: ``(H, W)`` of the video; default: ``encode_size``.
         encode_size: ``(H, W)`` the context views are encoded at; default: ``size`` scaled to a
-            long side of 256 (multiples of 8), or the first context view's aspect at 256.
+            long side of at most 256 (multiples of 8), else the first context view's size capped
+            at a long side of 256.
         context: number of context views (2-8); default :func:`default_context_count`.
         K: candidates per ray (default: the preset's).
         chunk: target pixels per render chunk (default: from ``memory_budget_mb``).
@@ -431,8 +432,8 @@ def encode_size_for(cfg: FlythroughConfig, first_hw: tuple[int, int]) -> tuple[i
         size = cfg.encode_size
     elif cfg.size is not None:
         size = working_size(cfg.size, long_side=min(ENCODE_LONG_SIDE, max(cfg.size)))
-    else:
-        size = working_size(first_hw)
+    else:  # never upsample small inputs: it costs encode time and adds nothing
+        size = working_size(first_hw, long_side=min(ENCODE_LONG_SIDE, max(first_hw)))
     if size[0] % SIZE_MULTIPLE or size[1] % SIZE_MULTIPLE:
         size = working_size(size, long_side=max(size))
     return size

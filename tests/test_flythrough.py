@@ -4,6 +4,7 @@ change smoothly, its side files, render-from-PLY giving the same video, and clea
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import imageio_ffmpeg
 import numpy as np
@@ -276,7 +277,6 @@ def test_signal_mid_video_removes_partial_outputs(scene_dir, tmp_path, sig):
 
 def test_ingested_scene_is_reused_only_for_its_own_input(scene_dir, tmp_path, monkeypatch):
     import ingest
-
     from pipelines.flythrough import resolve_scene
 
     photos = tmp_path / "photos"
@@ -304,3 +304,16 @@ def test_ingested_scene_is_reused_only_for_its_own_input(scene_dir, tmp_path, mo
     with pytest.raises(FlythroughError, match="not a Scene"):
         resolve_scene(photos, junk, reingest=False, progress=False)
     assert (junk / "keep.txt").read_text() == "mine"
+
+
+def test_export_ply_command(scene_dir, tmp_path):
+    from pointweave.ply import load_ply
+
+    rc = main(["export-ply", str(scene_dir), "-o", str(tmp_path / "p.ply"), "--untrained", "--context", "3",
+               "--encode-size", "32x24", "--frame", "normalized", "--quiet"])
+    assert rc == 0
+    points, info = load_ply(tmp_path / "p.ply")
+    assert points.num_points == 3 * (24 // 4) * (32 // 4) and points.images.shape == (1, 3, 3, 24, 32)
+    assert info.frame == "normalized" and len(info.source_images) == 3 and info.context_indices
+    assert all(Path(p).is_file() for p in info.source_images)
+    assert info.extra["model"]["trained"] is False and info.extra["encode_size"] == [24, 32]
