@@ -239,3 +239,23 @@ def test_scene_dataset_redraws_coincident_context_cameras(tmp_path):
         e = ds[i]
         centres = camera_centers(e.context_w2c.double())
         assert (centres[1] - centres[0]).norm() > 0.1
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), num_context=st.integers(1, 4), num_target=st.integers(0, 3),
+       regime=st.sampled_from(["walk", "orbit", "turntable", "forward"]))
+def test_collated_cameras_are_exactly_normalized_for_any_seed(seed, num_context, num_target, regime):
+    cfg = ProceduralConfig(size=(12, 16), num_context=num_context, num_target=num_target, supersample=1,
+                           regime_weights={regime: 1.0})
+    batch = collate([example_from_sample(generate_sample(seed + k, cfg)) for k in range(2)])
+    w2c = batch.context.cameras.w2c.double()
+    assert (w2c[:, 0] - torch.eye(4, dtype=torch.float64)).abs().max() < 1e-6
+    rot = torch.cat([w2c, batch.target_cameras.w2c.double()], 1)[..., :3, :3]
+    eye = torch.eye(3, dtype=torch.float64).expand_as(rot)
+    assert (rot.transpose(-1, -2) @ rot - eye).abs().max() < 1e-5
+    if num_context > 1:
+        centres = camera_centers(w2c)
+        farthest = (centres - centres[:, :1]).norm(dim=-1).amax(-1)
+        torch.testing.assert_close(farthest, torch.full_like(farthest, 1 / CAMERA_SCALE_MULTIPLIER))
+    assert torch.all(batch.context.far > batch.context.near) and torch.all(batch.context.near > 0)
+    assert batch.target_images.shape[1] == num_target
