@@ -16,6 +16,11 @@ wrong):
 Fields of view span ``fov_range_deg`` log-uniformly; each sample gets its own world scale;
 views get exposure / white-balance drift, noise, blur, vignetting and JPEG. Everything is a
 pure function of the seed.
+
+Speed (``scripts/bench_data.py``, one thread, 3-view samples, 2x2 supersampling): about 0.05-0.07 s
+at 64², 0.2 s at 128², 0.9 s at 256² on this 2-core machine when it is quiet, 2-5x more when
+other jobs compete. Reading a pre-generated pool (``pipelines.data.build_pool``) is ~40x faster
+than generating, so training here should read a pool.
 """
 
 from __future__ import annotations
