@@ -390,7 +390,9 @@ def _refine_principal_point(best: pycolmap.Reconstruction, config: SfMConfig,
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_principal_point = True
     options.print_summary = False
+    level = pycolmap.logging.minloglevel
     pycolmap.bundle_adjustment(refined, options)
+    pycolmap.logging.minloglevel = level  # pycolmap's BA binding resets COLMAP's log level
     for camera in refined.cameras.values():
         off = max(abs(camera.principal_point_x / camera.width - 0.5),
                   abs(camera.principal_point_y / camera.height - 0.5))
@@ -476,7 +478,8 @@ def reconstruct(
         pycolmap.logging.minloglevel = previous_log_level
 
 
-def _reconstruct(paths, out, config, overwrite, report, source, ordered) -> tuple[Scene, IngestReport]:
+def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite: bool, report: IngestReport,
+                 source: str, ordered: bool | None) -> tuple[Scene, IngestReport]:
     with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
         work = Path(tmp)
         image_dir = work / "images"

@@ -183,6 +183,8 @@ class _SceneBuilder:
         colour = colour * rng.uniform(0.6, 1.1)
         if specular is None:
             specular = rng.random() < self.specular_probability
+        if kind == "text":  # fine print: a 256-px page spans 0.15-1 m, so glyphs are mm to cm
+            scale = (0.15, 1.0)
         self.materials.append({
             "tex": slot,
             "uv_scale": self.scale_boost * math.exp(rng.uniform(math.log(scale[0]), math.log(scale[1]))),
