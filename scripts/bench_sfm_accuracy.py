@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from ingest.accuracy import pose_accuracy  # noqa: E402
+from ingest.convert import w2c_from_c2w_opengl  # noqa: E402
 from ingest.formats.middlebury import read_par  # noqa: E402
 from ingest.photos import SfMConfig, ingest_photos, reconstruct, scan_images  # noqa: E402
 
@@ -33,7 +34,22 @@ SETS = {
     "temple_ring_known_K": ("middlebury_templeRing", True),
     "temple_sparse": ("middlebury_templeSparseRing", False),
     "sacre_coeur": ("sacre_coeur/mapping", False),
+    # Not in the default list (several minutes on 2 cores): 67 portrait phone frames, >60 numbered
+    # images so auto matching goes sequential; compared with the poses in its transforms.json.
+    "fox": ("fox/images", False),
 }
+DEFAULT_SETS = ("temple_ring", "temple_ring_known_K", "temple_sparse", "sacre_coeur")
+
+
+def reference_poses(name: str, src: Path) -> dict[str, np.ndarray] | None:
+    """Ground-truth (Middlebury calibration) or reference (fox transforms.json) w2c by image name."""
+    par = next(src.glob("*_par.txt"), None)
+    if par is not None:
+        return {n: w2c for n, _, w2c in read_par(par)}
+    if name == "fox":
+        meta = json.loads((src.parent / "transforms.json").read_text())
+        return {Path(f["file_path"]).name: w2c_from_c2w_opengl(f["transform_matrix"]) for f in meta["frames"]}
+    return None
 
 
 def run(name: str, progress: bool) -> dict:
@@ -59,10 +75,11 @@ def run(name: str, progress: bool) -> dict:
                "stage_seconds": report.stage_seconds, "wall_seconds": round(wall, 2),
                "mapping_attempts": report.details.get("mapping_attempts"), "matching": report.details.get("matching"),
                "camera": report.details.get("cameras", [{}])[0]}
-        if par is not None:
-            gt = {n: w2c for n, _, w2c in read_par(par)}
+        gt = reference_poses(name, src)
+        if gt is not None:
             acc = pose_accuracy(scene.w2c_array(), np.stack([gt[v.name] for v in scene.views]))
             out["accuracy"] = acc.to_dict()
+            out["reference"] = "calibrated cameras" if par is not None else "transforms.json (COLMAP-derived)"
             out["pass"] = bool(acc.median_rotation_deg < 1.0 and acc.median_center_pct < 2.0
                                and report.images_registered == report.images_found)
         else:
@@ -93,7 +110,7 @@ def table(results: list[dict]) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", default=",".join(SETS), help=f"comma list of {', '.join(SETS)}")
+    parser.add_argument("--sets", default=",".join(DEFAULT_SETS), help=f"comma list of {', '.join(SETS)}")
     parser.add_argument("--json", default=None, help="also write the results here")
     parser.add_argument("--progress", action="store_true")
     args = parser.parse_args()
