@@ -369,3 +369,19 @@ def test_overwrite_replaces_the_whole_output_and_leaves_no_temporaries(tmp_path)
     scene, _ = import_middlebury(tmp_path / "ds", tmp_path / "out", QUIET, overwrite=True)
     assert len(scene) == 3 and not (tmp_path / "out" / "stale.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "out"]
+
+
+def test_cli_ingests_detects_the_format_and_prints_the_report_as_json(tmp_path, capsys):
+    from pipelines.cli import main
+
+    _middlebury_folder(tmp_path / "ds")
+    rc = main(["ingest", str(tmp_path / "ds"), "-o", str(tmp_path / "scene"), "--quiet", "--json",
+               "--resolution", "32"])
+    assert rc == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["format"] == "middlebury" and report["images_registered"] == 3
+    scene = Scene.load(tmp_path / "scene")
+    assert all(max(v.width, v.height) == 32 for v in scene.views)
+    np.testing.assert_allclose(scene.views[0].K[0, 0], 60 * 32 / 64)  # K follows the resize
+    assert main(["ingest", str(tmp_path / "ds"), "-o", str(tmp_path / "scene"), "--quiet"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
