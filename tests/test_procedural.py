@@ -43,7 +43,7 @@ def assert_valid_cameras(sample: Sample, cfg: ProceduralConfig) -> None:
     H, W = cfg.size
     fov_x, _ = Cameras(sample.K.double(), sample.w2c, H, W).fov_degrees()
     lo, hi = cfg.fov_range_deg
-    assert torch.all(fov_x >= lo - 1e-6) and torch.all(fov_x <= hi + 1e-6), fov_x
+    assert torch.all(fov_x >= lo - 1e-3) and torch.all(fov_x <= hi + 1e-3), fov_x  # K is float32
 
 
 def reprojection_agreement(sample: Sample, i: int, j: int) -> tuple[float, float, int]:
