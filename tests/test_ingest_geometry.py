@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from geometry_strategies import rotations
@@ -199,3 +201,20 @@ def test_context_views_are_normalized_and_map_back_to_the_world(tmp_path):
     back = sim.w2c_to_world(ctx.cameras.w2c[0].double()).numpy()
     np.testing.assert_allclose(back, scene.w2c_array()[chosen], atol=1e-5)
     np.testing.assert_allclose(ctx.near[0].numpy(), [scene.views[i].near / sim.scale for i in chosen], rtol=1e-5)
+
+
+@given(st.lists(st.floats(0, 359, **finite), min_size=2, max_size=30, unique=True), st.integers(2, 8),
+       st.floats(0.01, 1e4))
+def test_selection_returns_distinct_views_at_any_scene_scale(angles, V, radius):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = _ring_scene(Path(tmp), angles, radius=radius)
+        for view in scene.views:  # near/far scale with the scene
+            view.near, view.far = 0.5 * radius, 1.5 * radius
+        if V > len(angles):
+            with pytest.raises(IngestError):
+                select_context(scene, V)
+            return
+        chosen = select_context(scene, V)
+        assert len(chosen) == V == len(set(chosen)) and all(0 <= c < len(angles) for c in chosen)
