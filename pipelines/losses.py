@@ -110,8 +110,9 @@ class NVSLoss(nn.Module):
     """The trainer's ``loss_fn(render_output, batch) -> (loss, parts)`` (eq. 4 + optional depth).
 
     ``render_output.image`` ``(B, T, 3, H, W)`` against ``batch.target_images``; ``.depth``
-    ``(B, T, H, W)`` against ``batch.target_depth``; with ``context_depth_weight`` the output's
-    ``points.depth`` ``(B, V, H, W)`` (when it carries its PointSet) against ``batch.context_depth``.
+    ``(B, T, H, W)`` against ``batch.target_depth``; with ``context_depth_weight`` the PointSet's
+    ``depth`` ``(B, V, H, W)`` against ``batch.context_depth``. ``render_output`` may also be the
+    ``(PointSet, RenderOutput)`` pair, or carry its PointSet as ``.points``.
     """
 
     def __init__(self, cfg: LossConfig | None = None) -> None:
@@ -121,6 +122,9 @@ class NVSLoss(nn.Module):
                            if self.cfg.perceptual_weight > 0 else None)
 
     def forward(self, out: Any, batch: Any) -> tuple[Tensor, dict[str, float]]:
+        points = getattr(out, "points", None)
+        if isinstance(out, tuple):  # the model's forward may return (PointSet, RenderOutput)
+            points, out = out
         pred, gt = out.image, batch.target_images
         l1 = (pred - gt).abs().mean()
         loss = l1
@@ -133,10 +137,11 @@ class NVSLoss(nn.Module):
             depth = inverse_depth_l1(out.depth, batch.target_depth)
             loss = loss + self.cfg.depth_weight * depth
             parts["inv_depth_l1"] = float(depth.detach())
-        points = getattr(out, "points", None)
-        if (self.cfg.context_depth_weight > 0 and points is not None
+        # The contract names it ``points.depth``; the model's PointSet currently calls it ``depths``.
+        context_pred = None if points is None else getattr(points, "depth", getattr(points, "depths", None))
+        if (self.cfg.context_depth_weight > 0 and context_pred is not None
                 and getattr(batch, "context_depth", None) is not None):
-            ctx = inverse_depth_l1(points.depth, batch.context_depth)
+            ctx = inverse_depth_l1(context_pred, batch.context_depth)
             loss = loss + self.cfg.context_depth_weight * ctx
             parts["context_inv_depth_l1"] = float(ctx.detach())
         return loss, parts

@@ -103,10 +103,15 @@ def test_total_loss_has_finite_gradients(tmp_path, with_vgg):
     assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
 
 
-def test_context_depth_supervision_uses_the_point_set():
+@pytest.mark.parametrize("as_pair", [False, True])
+def test_context_depth_supervision_uses_the_point_set(as_pair):
     out, batch = fake_batch()
     ctx_pred = (torch.rand(2, 2, 32, 32) + 0.5).requires_grad_(True)
-    out.points = SimpleNamespace(depth=ctx_pred)
+    points = SimpleNamespace(depth=ctx_pred)
+    if as_pair:  # what the model's forward returns: (PointSet, RenderOutput)
+        out = (points, out)
+    else:
+        out.points = points
     batch.context_depth = torch.rand(2, 2, 32, 32) + 0.5
     loss, parts = NVSLoss(LossConfig(perceptual_weight=0.0, context_depth_weight=0.5))(out, batch)
     loss.backward()
