@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(REPO / "out" / "bench"))
     parser.add_argument("--repeats", type=int, default=5, help="model-only renders to time")
     parser.add_argument("--budget", type=float, default=1024.0, help="render memory budget (MB) for 1080p")
+    parser.add_argument("--skip-1080p", action="store_true", help="skip step 3 (minutes on a CPU)")
     parser.add_argument("--peak-frame", nargs=3, metavar=("PLY", "W", "H"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
@@ -116,11 +117,6 @@ def main(argv: list[str] | None = None) -> int:
     summary = run_flythrough(TEMPLE, out / "temple.mp4", cfg)
     ply = str(out / "temple_points.ply")
     model_only = model_only_render(ply, size, args.repeats, args.checkpoint)
-    child = [sys.executable, __file__, "--peak-frame", ply, "1920", "1080", "--budget", str(args.budget)]
-    if args.checkpoint:
-        child += ["--checkpoint", args.checkpoint]
-    peak = json.loads(subprocess.run(child, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
-
     st = summary["stages_s"]
     n = summary["frames"]
     result = {
@@ -131,9 +127,17 @@ def main(argv: list[str] | None = None) -> int:
         "trajectory_s": st["trajectory"], "render_ms_per_frame": 1000 * st["render"] / n,
         "video_write_ms_per_frame": 1000 * st["video"] / n, "total_s": summary["total_s"],
         "model_only_render_ms": model_only, "model_render_stages_s": summary["model_render_stages_s"],
-        "frame_1080p": peak,
     }
-    (out / "flythrough_bench.json").write_text(json.dumps(result, indent=1))
+    (out / "flythrough_bench.json").write_text(json.dumps(result, indent=1))  # steps 1-2 even if 3 is cut short
+    peak = None
+    if not args.skip_1080p:
+        child = [sys.executable, __file__, "--peak-frame", ply, "1920", "1080", "--budget", str(args.budget)]
+        if args.checkpoint:
+            child += ["--checkpoint", args.checkpoint]
+        run = subprocess.run(child, check=True, capture_output=True, text=True)
+        peak = json.loads(run.stdout.strip().splitlines()[-1])
+        result["frame_1080p"] = peak
+        (out / "flythrough_bench.json").write_text(json.dumps(result, indent=1))
     print(f"\ntempleRing fly-through, {n} frames at {size[1]}x{size[0]}, {len(summary['context_views'])} context "
           f"views, {summary['points']} points, device {summary['device']}")
     print(f"  ingest             {st['ingest']:8.2f} s")
@@ -141,8 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  render per frame   {1000 * st['render'] / n:8.1f} ms   (model alone: {model_only['median_ms']:.1f} ms)")
     print(f"  video write/frame  {1000 * st['video'] / n:8.1f} ms")
     print(f"  total              {summary['total_s']:8.2f} s")
-    print(f"1920x1080 frame: {peak['seconds']:.1f} s, peak RSS {peak['peak_rss_mb']:.0f} MB "
-          f"(before render {peak['rss_before_render_mb']:.0f} MB), chunk {peak['chunk']} px")
+    if peak:
+        print(f"1920x1080 frame: {peak['seconds']:.1f} s, peak RSS {peak['peak_rss_mb']:.0f} MB "
+              f"(before render {peak['rss_before_render_mb']:.0f} MB), chunk {peak['chunk']} px")
     print(f"wrote {out / 'flythrough_bench.json'}")
     return 0
 
