@@ -781,6 +781,13 @@ def _photo_rig(rng: np.random.Generator, num_photos: int, size: tuple[int, int])
     return rig, np.repeat(K[None], num_photos, 0)
 
 
+def _usual_permissions(folder: Path) -> None:
+    """Give an atomic_dir temporary (mkdtemp: owner-only) the permissions a plain mkdir would."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(folder, 0o777 & ~umask)
+
+
 def photo_folder_cameras(seed: int, num_photos: int = 24, size: tuple[int, int] = (480, 640)
                          ) -> tuple[np.ndarray, np.ndarray]:
     """The GT cameras of :func:`write_photo_folder`'s photos: ``K`` ``(N, 3, 3)``, ``w2c`` ``(N, 4, 4)``
@@ -806,6 +813,7 @@ def write_photo_folder(seed: int, out_dir: str | os.PathLike, num_photos: int = 
     out_dir = Path(out_dir)
     paths = []
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        _usual_permissions(tmp)
         for i, img in enumerate(images):
             save_image(tmp / f"photo_{i:03d}.jpg", img, quality=92)
             paths.append(out_dir / f"photo_{i:03d}.jpg")
@@ -824,6 +832,7 @@ def write_scene(seed: int, out_dir: str | os.PathLike, cfg: ProceduralConfig | N
     out_dir = Path(out_dir)
     H, W = cfg.size
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        _usual_permissions(tmp)
         (tmp / "images").mkdir()
         (tmp / "depths").mkdir()
         views = []
