@@ -217,6 +217,8 @@ def test_photo_folder_writes_readable_distinct_jpegs(tmp_path):
     images = [load_image(p) for p in files]
     assert all(img.shape == (48, 64, 3) and img.std() > 0.02 for img in images)
     assert np.abs(images[0] - images[-1]).mean() > 0.01  # the camera moved
+    (tmp_path / "plain").mkdir()
+    assert out.stat().st_mode == (tmp_path / "plain").stat().st_mode  # not mkdtemp's owner-only mode
 
 
 def test_write_scene_round_trips(tmp_path):
