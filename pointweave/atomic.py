@@ -18,6 +18,18 @@ from .errors import OutputExistsError
 __all__ = ["atomic_file", "atomic_dir", "check_output"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(path: Path, directory: bool) -> None:
+    """mkstemp/mkdtemp create owner-only entries; give the final output the usual umask mode."""
+    base = 0o777 if directory else 0o666
+    os.chmod(path, base & ~_umask())
+
+
 def check_output(path: str | os.PathLike, overwrite: bool) -> Path:
     """Refuse an existing output unless ``overwrite``; returns the path as ``Path``."""
     path = Path(path)
@@ -41,6 +53,8 @@ def atomic_file(path: str | os.PathLike, overwrite: bool = True, suffix: str | N
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if tmp_path.exists():
+            _publish_mode(tmp_path, directory=False)
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
@@ -58,6 +72,7 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pat
     tmp_path = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial.", dir=path.parent))
     try:
         yield tmp_path
+        _publish_mode(tmp_path, directory=True)
         if path.exists():
             old = path.with_name(f".{path.name}.old.{os.getpid()}")
             os.replace(path, old)

@@ -76,3 +76,25 @@ def test_pickle_payload_is_refused_not_run(tmp_path, capsys):
         load_checkpoint(tmp_path / "evil.pt")
     assert "\n" not in str(err.value)
     assert "this would have run" not in capsys.readouterr().out
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    import os
+
+    from pointweave.atomic import atomic_dir, atomic_file
+
+    mask = os.umask(0o022)
+    try:
+        with atomic_file(tmp_path / "f.txt") as tmp:
+            tmp.write_text("x")
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "a").write_text("y")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "f.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
+    with pytest.raises(RuntimeError):
+        with atomic_file(tmp_path / "g.txt") as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("interrupted")
+    assert not (tmp_path / "g.txt").exists() and not list(tmp_path.glob(".g*"))
