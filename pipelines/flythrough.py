@@ -516,7 +516,10 @@ def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor
     paths = output_paths(video)
     H, W = out_size
     knn_k = cfg.K or model.cfg.knn_k
-    chunk = cfg.chunk or choose_chunk(H, W, knn_k, cfg.memory_budget_mb, model.cfg.render_chunk)
+    preset_chunk = model.cfg.render_chunk
+    if points.device.type == "cuda":  # the GPU preset chunk, where the model has one
+        preset_chunk = getattr(model.cfg, "render_chunk_gpu", preset_chunk)
+    chunk = cfg.chunk or choose_chunk(H, W, knn_k, cfg.memory_budget_mb, preset_chunk)
     model_timings: dict[str, float] = {}
     frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings)
     kept = write_video(frames, w2c.shape[0], video, cfg.fps, cfg.crf, cfg.overwrite, cfg.contact_frames,
