@@ -301,12 +301,12 @@ class SceneDataset(Dataset):
     the Scene has it.
     """
 
-    def __init__(self, scene_dirs: Sequence[str | os.PathLike], size: tuple[int, int], num_context: int = 2,
+    def __init__(self, scene_dirs: Sequence[str | os.PathLike | Scene], size: tuple[int, int], num_context: int = 2,
                  num_target: int = 1, gap: tuple[int, int] = (2, 8), seed: int = 0,
                  flip_probability: float = 0.0) -> None:
         if not scene_dirs:
             raise SceneError("SceneDataset needs at least one Scene folder")
-        self.scenes = [Scene.load(d) for d in scene_dirs]
+        self.scenes = [d if isinstance(d, Scene) else Scene.load(d) for d in scene_dirs]
         for scene in self.scenes:
             if len(scene) < num_context + min(num_target, 1):
                 raise SceneError(f"{scene.path}: {len(scene)} views is too few for {num_context} context and "

@@ -32,8 +32,13 @@ VERSION = 1
 
 
 def save_checkpoint(path: str | os.PathLike, model_state: dict[str, torch.Tensor], preset: str,
-                    model_config: dict[str, Any], train: dict[str, Any] | None = None) -> Path:
-    """Write a checkpoint atomically (temporary file, then rename); returns its path."""
+                    model_config: dict[str, Any], train: dict[str, Any] | None = None,
+                    provenance: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically (temporary file, then rename); returns its path.
+
+    ``train`` holds trainer state for ``--resume``; ``provenance`` plain facts about where the
+    weights came from (e.g. the scene a model was adapted on).
+    """
     payload: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
@@ -43,6 +48,8 @@ def save_checkpoint(path: str | os.PathLike, model_state: dict[str, torch.Tensor
     }
     if train is not None:
         payload["train"] = train
+    if provenance is not None:
+        payload["provenance"] = provenance
     path = Path(path)
     with atomic_file(path, overwrite=True) as tmp:
         torch.save(payload, tmp)
