@@ -114,7 +114,9 @@ class ModelConfig:
         knn_k: K, candidates per target ray (changeable at render time).
         stride: points are lifted on a stride-``stride`` pixel grid (M = V·H/s·W/s).
         context_views_for_retrieval: V_c, colours are fetched from the first and last views.
-        render_chunk: default number of target pixels processed at once.
+        render_chunk: default number of target pixels processed at once on the CPU (2048 keeps the
+            per-pair tensors in cache: 25 % faster than 8192 at 256², K = 20).
+        render_chunk_gpu: the same on CUDA, where fewer, larger kernels pay.
     """
 
     name: str = "paper"
@@ -123,7 +125,8 @@ class ModelConfig:
     knn_k: int = 20
     stride: int = 4
     context_views_for_retrieval: int = 2
-    render_chunk: int = 8192
+    render_chunk: int = 2048
+    render_chunk_gpu: int = 65536
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     attention: AttentionConfig = field(default_factory=AttentionConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)

@@ -36,9 +36,15 @@ __all__ = [
     "RayPointAttention",
     "AttentionResult",
     "ray_frame",
+    "weave",
     "aggregate_values",
     "aggregate_values_reference",
 ]
+
+
+def _dot3(a: Tensor, b: Tensor) -> Tensor:
+    """Σ_c a_c b_c over a leading axis of 3, written out (elementwise, so exactly row-local)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _safe_norm(x: Tensor, dim: int = -1, keepdim: bool = False, eps: float = 1e-20) -> Tensor:
@@ -46,25 +52,12 @@ def _safe_norm(x: Tensor, dim: int = -1, keepdim: bool = False, eps: float = 1e-
     return torch.sqrt((x * x).sum(dim, keepdim=keepdim).clamp_min(eps))
 
 
-class _ScaleByFrequencies(torch.autograd.Function):
-    """``(..., D) -> (..., D·L)``: x_d ω_k, with a matmul backward (the default sums over a tiny last dim)."""
-
-    @staticmethod
-    def forward(ctx, x: Tensor, freqs: Tensor) -> Tensor:
-        ctx.save_for_backward(freqs)
-        return (x.unsqueeze(-1) * freqs).flatten(-2)
-
-    @staticmethod
-    def backward(ctx, g: Tensor):
-        (freqs,) = ctx.saved_tensors
-        L = freqs.numel()
-        return torch.matmul(g.reshape(*g.shape[:-1], g.shape[-1] // L, L), freqs), None
-
-
 class PositionalEncoding(nn.Module):
     """γ(x) = [x, sin(ω_k x), cos(ω_k x)]_k per coordinate, ω_k = π·2^k, k = min_log2 … max_log2.
 
-    ``(..., D) -> (..., D · (1 + 2L))`` ordered [x (D), sin (D·L), cos (D·L)].
+    Feature-first layout (the per-pair work runs on ``(features, pairs)`` tensors, whose
+    concatenations and reductions are contiguous): ``(D, ...) -> (D · (1 + 2L), ...)`` ordered
+    [x (D), sin (D × L, coordinate-major), cos (D × L)].
     """
 
     def __init__(self, min_log2: int, max_log2: int):
@@ -80,8 +73,10 @@ class PositionalEncoding(nn.Module):
         return d * (1 + 2 * self.num_freqs)
 
     def forward(self, x: Tensor) -> Tensor:
-        a = _ScaleByFrequencies.apply(x, self.freqs.to(x.dtype))  # (..., D·L)
-        return torch.cat([x, torch.sin(a), torch.cos(a)], dim=-1)
+        rest = x.shape[1:]
+        f = self.freqs.to(x.dtype).view(1, -1, *([1] * len(rest)))
+        a = (x.unsqueeze(1) * f).reshape(-1, *rest)  # ω_k x_d, (D·L, ...)
+        return torch.cat([x, torch.sin(a), torch.cos(a)], dim=0)
 
 
 def ray_frame(dirs: Tensor, w2c: Tensor) -> tuple[Tensor, Tensor]:
@@ -173,31 +168,35 @@ class _SparseWeave(torch.autograd.Function):
         return grad_w, grad_t, None
 
 
-def aggregate_values(alpha: Tensor, u: Tensor, idx: Tensor, table: Tensor) -> Tensor:
-    """Σ_j α_ij (b_j + A_j u_ij), without materializing v_ij.
+def weave(alpha: Tensor, u_t: Tensor, pidx: Tensor, table: Tensor) -> Tensor:
+    """Σ_j α_ij (b_j + A_j u_ij) for n rays, without materializing v_ij.
 
-    ``table`` ``(R + 1, M_tot, C)`` stacks T[0, j] = b_j and T[r, j] = A_j[:, r−1] (points of the
-    whole batch, M_tot = B·M). With w_ij = [α_ij, α_ij u_ij] ∈ R^{R+1},
-    Σ_j α_ij v_ij = Σ_j Σ_r w_ijr T[r, j]: a sparse (n × (R+1)M_tot) by dense ((R+1)M_tot × C)
-    product, each row summed on its own (so chunking the pixels does not change the result).
+    ``table`` ``(R + 1, M_tot, C)`` stacks T[0, j] = b_j and T[r, j] = A_j[:, r−1]. With
+    w_ij = [α_ij, α_ij u_ij] ∈ R^{R+1}, Σ_j α_ij v_ij = Σ_j Σ_r w_ijr T[r, j]: a sparse
+    (n × (R+1)M_tot) by dense ((R+1)M_tot × C) product, each row summed on its own (so the
+    chunking of the pixels does not change the result).
 
-    alpha ``(B, n, K)``, u ``(B, n, K, R)``, idx ``(B, n, K)`` global point indices, distinct within a
-    row (the sampled product of the backward needs a pattern without repeats) -> ``(B, n, C)``.
+    alpha ``(n, K)``, u_t ``(R, n, K)`` (feature-first), pidx ``(n, K)`` table indices, distinct within a
+    row (the sampled product of the backward needs a pattern without repeats) -> ``(n, C)``.
     On devices without sparse CSR kernels: gather + batched matmul.
     """
-    B, n, K = idx.shape
+    n, K = pidx.shape
     R1, Mt, C = table.shape
-    w = torch.cat([alpha.unsqueeze(-1), alpha.unsqueeze(-1) * u], dim=-1)  # (B, n, K, R+1)
-    w = w.reshape(B * n, K, R1)
-    pidx = idx.reshape(B * n, K)
+    w = torch.cat([alpha.unsqueeze(0), alpha.unsqueeze(0) * u_t], dim=0)  # (R+1, n, K)
+    w = w.permute(1, 2, 0).contiguous()  # (n, K, R+1), the CSR value order
     if table.device.type in ("cpu", "cuda"):
         if torch.is_grad_enabled() and (w.requires_grad or table.requires_grad):
-            out = _SparseWeave.apply(w, table, pidx)
-        else:
-            out = torch.sparse.mm(_csr_weights(w, pidx, Mt), table.reshape(R1 * Mt, C))
-        return out.reshape(B, n, C)
-    g = F.embedding(pidx, table.permute(1, 0, 2).reshape(Mt, R1 * C)).reshape(B * n, K * R1, C)
-    return torch.bmm(w.reshape(B * n, 1, K * R1), g).reshape(B, n, C)
+            return _SparseWeave.apply(w, table, pidx)
+        return torch.sparse.mm(_csr_weights(w, pidx, Mt), table.reshape(R1 * Mt, C))
+    g = F.embedding(pidx, table.permute(1, 0, 2).reshape(Mt, R1 * C)).reshape(n, K * R1, C)
+    return torch.bmm(w.reshape(n, 1, K * R1), g).reshape(n, C)
+
+
+def aggregate_values(alpha: Tensor, u: Tensor, idx: Tensor, table: Tensor) -> Tensor:
+    """:func:`weave` in batch layout: alpha ``(B, n, K)``, u ``(B, n, K, R)``, idx ``(B, n, K)`` -> ``(B, n, C)``."""
+    B, n, K = idx.shape
+    u_t = u.reshape(B * n, K, -1).permute(2, 0, 1)
+    return weave(alpha.reshape(B * n, K), u_t, idx.reshape(B * n, K), table).reshape(B, n, -1)
 
 
 @dataclass
@@ -262,39 +261,47 @@ class RayPointAttention(nn.Module):
             idx: ``(B, n, K)`` candidate indices into the M points (masked slots: any valid index).
             valid: ``(B, n, K)`` bool.
             positions: ``(B, M, 3)`` p_j; normals: ``(B, M, 3)`` n_j.
-            table: ``(R+1, B·M + K, C)`` [b_j; A_jᵀ] (see :func:`aggregate_values`), then K zero rows
+            table: ``(R+1, B·M + K, C)`` [b_j; A_jᵀ] (see :func:`weave`), then K zero rows
                 (appended here if missing).
         """
         B, n, K = idx.shape
         M = positions.shape[1]
+        N = B * n  # rays of the chunk
         with torch.autocast(device_type=origins.device.type, enabled=False):
-            origins, dirs, ex, ey = origins.float(), dirs.float(), ex.float(), ey.float()
-            positions, normals, table = positions.float(), normals.float(), table.float()
-            flat = idx.reshape(B, n * K, 1).expand(B, n * K, 3)
-            p = torch.gather(positions, 1, flat).reshape(B, n, K, 3)
-            nj = torch.gather(normals, 1, flat).reshape(B, n, K, 3)
-            # masked slots point at a real point (finite geometry); they are removed by the softmax
-            rel = p - origins.unsqueeze(2)  # p_j − o_i
-            x = (rel * ex.unsqueeze(2)).sum(-1)  # x_ij
-            y = (rel * ey.unsqueeze(2)).sum(-1)  # y_ij
-            t = (rel * dirs.unsqueeze(2)).sum(-1)  # t_ij
+            # feature-first layout: (3, N) per ray, (3, N, K) per pair
+            o, d, ex_, ey_ = (v.float().reshape(N, 3).t().contiguous() for v in (origins, dirs, ex, ey))
+            table = table.float()
+            gidx = (idx + (torch.arange(B, device=idx.device) * M).view(B, 1, 1)).reshape(-1)  # b·M + j
+            # masked slots point at a real point (finite geometry); the softmax removes them
+            p = positions.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # p_j
+            nj = normals.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # n_j
+            valid = valid.reshape(N, K)
+            rel = p - o.unsqueeze(-1)  # p_j − o_i
+            x = _dot3(rel, ex_.unsqueeze(-1))  # x_ij = (p_j − o_i)ᵀ e_x       (N, K)
+            y = _dot3(rel, ey_.unsqueeze(-1))  # y_ij = (p_j − o_i)ᵀ e_y
+            t = _dot3(rel, d.unsqueeze(-1))  # t_ij = d_iᵀ (p_j − o_i)
             # t⁰_i: depth of the nearest valid candidate in front of the camera
             big = torch.finfo(t.dtype).max
             t0 = torch.where(valid, t, torch.full_like(t, big)).min(-1, keepdim=True).values
             t0 = torch.where(valid.any(-1, keepdim=True), t0, torch.zeros_like(t0))
-            # eq. 1
-            g = torch.stack([x, y, t - t0], dim=-1)  # g_ij
-            offset = x.unsqueeze(-1) * ex.unsqueeze(2) + y.unsqueeze(-1) * ey.unsqueeze(2)  # x e_x + y e_y
-            cos = (nj * dirs.unsqueeze(2)).sum(-1, keepdim=True)  # n_jᵀ d_i
-            # eq. 2: scores
-            # s_ij = f_θ(γ(g_ij)), evaluated as a row-wise product-sum (a GEMV's result would depend
-            # on how many rows it is given, and so on the chunking)
-            s = (self.pe_len(g) * self.f_theta.weight[0]).sum(-1) + self.f_theta.bias[0]  # (B, n, K)
-            # u_θ(γ(h_ij)) with h = [d_i, offset_ij, cos_ij]: split the one linear map by columns
+            # eq. 1: g_ij = [x, y, t − t⁰],  h_ij = [d_i, x e_x + y e_y, n_jᵀ d_i]
+            g = torch.stack([x, y, t - t0], dim=0)  # (3, N, K)
+            offset = x.unsqueeze(0) * ex_.unsqueeze(-1) + y.unsqueeze(0) * ey_.unsqueeze(-1)  # (3, N, K)
+            cos = _dot3(nj, d.unsqueeze(-1)).unsqueeze(0)  # n_jᵀ d_i, (1, N, K)
+            # eq. 2: s_ij = f_θ(γ(g_ij)). The weight row gets a zero row appended: a one-row product runs
+            # as a GEMV, whose rounding depends on the number of pairs (and so on the chunking); the
+            # two-row GEMM's does not
+            wf = torch.cat([self.f_theta.weight, torch.zeros_like(self.f_theta.weight)], dim=0)
+            s = (wf @ self.pe_len(g).reshape(-1, N * K))[0].view(N, K) + self.f_theta.bias[0]  # (N, K)
+            # u_θ(γ(h_ij)) = W γ(h_ij) + c with W split by columns [W_d | W_o | W_c]: the d_i part once per ray
             W = self.u_theta.weight
             Wd, Wo, Wc = W.split([self.dim_d, self.dim_o, self.dim_c], dim=1)
-            u_pix = F.linear(self.pe_dir(dirs), Wd, self.u_theta.bias)  # (B, n, R), once per ray
-            u = u_pix.unsqueeze(2) + F.linear(self.pe_off(offset), Wo) + F.linear(self.pe_dir(cos), Wc)
+            u_pix = Wd @ self.pe_dir(d) + self.u_theta.bias.view(-1, 1)  # (R, N)
+            h_feat = torch.cat([self.pe_off(offset), self.pe_dir(cos)], dim=0).reshape(-1, N * K)
+            u = torch.cat([Wo, Wc], dim=1) @ h_feat  # (R, N·K)
+            u = u.view(-1, N, K) + u_pix.unsqueeze(-1)  # u_ij = u_θ(γ(h_ij)), (R, N, K)
+            s, t, x, y = s.view(B, n, K), t.view(B, n, K), x.view(B, n, K), y.view(B, n, K)
+            valid = valid.view(B, n, K)
             # softmax over the candidates and the background slot
             s_bg = self.bg_score.float().expand(B, n, 1)
             logits = torch.cat([torch.where(valid, s, torch.full_like(s, -math.inf)), s_bg], dim=-1)
@@ -304,12 +311,13 @@ class RayPointAttention(nn.Module):
             # z_i = Σ_j α_ij v_ij + α_i∅ v_∅
             # global point index b·M + j; masked slots point at K zero rows appended to the table
             # (distinct per slot, so no row of the sparse matrix repeats a column)
-            gidx = idx + (torch.arange(B, device=idx.device) * M).view(B, 1, 1)
+            gidx = gidx.view(B, n, K)
             dummy = B * M + torch.arange(K, device=idx.device).view(1, 1, K)
             if table.shape[1] < B * M + K:
                 table = torch.cat([table, table.new_zeros(table.shape[0], B * M + K - table.shape[1],
                                                           table.shape[2])], dim=1)
-            z = aggregate_values(alpha, u, torch.where(valid, gidx, dummy), table)
+            pidx = torch.where(valid, gidx, dummy).reshape(N, K)
+            z = weave(alpha.reshape(N, K), u, pidx, table).view(B, n, -1)
             z = z + alpha_bg.unsqueeze(-1) * self.bg_value.float()
             # §3.3: d̂_i = Σ α_ij t_ij / (Σ α_ij + ε)
             mass = alpha.sum(-1)

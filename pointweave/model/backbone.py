@@ -96,7 +96,8 @@ class ResidualBlock(nn.Module):
         self.norm2 = nn.InstanceNorm2d(cout)
         self.shortcut = None
         if stride != 1 or cin != cout:
-            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride), nn.InstanceNorm2d(cout))
+            # no bias before a norm: it would be cancelled (a parameter with a zero gradient)
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride, bias=False), nn.InstanceNorm2d(cout))
 
     def forward(self, x: Tensor) -> Tensor:
         y = F.relu(self.norm1(self.conv1(x)))
@@ -326,7 +327,7 @@ class ResBlock(nn.Module):
     def __init__(self, ch: int):
         super().__init__()
         g = _groups(ch)
-        self.block = nn.Sequential(nn.GroupNorm(g, ch), nn.GELU(), nn.Conv2d(ch, ch, 3, padding=1),
+        self.block = nn.Sequential(nn.GroupNorm(g, ch), nn.GELU(), nn.Conv2d(ch, ch, 3, padding=1, bias=False),
                                    nn.GroupNorm(g, ch), nn.GELU(), nn.Conv2d(ch, ch, 3, padding=1))
 
     def forward(self, x: Tensor) -> Tensor:
@@ -484,8 +485,8 @@ class DepthBackbone(nn.Module):
         self.transformer = MultiViewTransformer(Fc, cfg.transformer_layers, cfg.attn_splits, cfg.ffn_expansion)
         D, ch = cfg.num_depth_candidates, cfg.regressor_channels
         reg_in = D + 2 * Fc
-        self.regressor_in = nn.Sequential(nn.Conv2d(reg_in, ch, 3, padding=1), nn.GroupNorm(_groups(ch), ch),
-                                          nn.GELU())
+        self.regressor_in = nn.Sequential(nn.Conv2d(reg_in, ch, 3, padding=1, bias=False),
+                                          nn.GroupNorm(_groups(ch), ch), nn.GELU())
         self.regressor_residual = nn.Conv2d(reg_in, ch, 1)
         self.unet = RegressorUNet(ch, cfg.regressor_levels)
         self.regressor_out = nn.Conv2d(ch, ch, 3, padding=1)

@@ -72,11 +72,12 @@ class ProjectedPointIndex:
         valid: ``(M,)`` bool, True for points in front of the camera with finite projections.
         backend: ``"auto"``, ``"kdtree"`` or ``"torch"``.
         workers: threads for the cKDTree query (−1: all cores).
-        chunk_elems: bound on queries × points per brute-force chunk (torch backend).
+        chunk_elems: bound on queries × points per brute-force chunk (torch backend; default 2^22
+            on the CPU, 2^24 on a GPU, i.e. 32 MiB / 128 MiB of float64 distances).
     """
 
     def __init__(self, uv: Tensor, valid: Tensor, backend: str = "auto", workers: int = 1,
-                 chunk_elems: int = 1 << 22):
+                 chunk_elems: int | None = None):
         if backend == "auto":
             backend = "kdtree" if uv.device.type == "cpu" else "torch"
         if backend not in ("kdtree", "torch"):
@@ -84,6 +85,8 @@ class ProjectedPointIndex:
         self.backend = backend
         self.device = uv.device
         self.workers = workers
+        if chunk_elems is None:
+            chunk_elems = 1 << 22 if uv.device.type == "cpu" else 1 << 24
         self.chunk_elems = chunk_elems
         with torch.no_grad():
             valid = valid & torch.isfinite(uv).all(-1)
@@ -123,9 +126,13 @@ class ProjectedPointIndex:
         _, j = self.tree.query(q, k=kq, workers=self.workers)
         j = np.asarray(j).reshape(n, kq)
         d2 = squared_distances(q, self.pts[j])
-        order = np.lexsort((j, d2), axis=-1)  # local index order == point index order
-        j = np.take_along_axis(j, order, -1)
-        d2 = np.take_along_axis(d2, order, -1)
+        # the tree sorts by distance; rows with a tie (or a rounding-level misorder) are re-sorted
+        # by (distance, index) — local index order is point index order
+        unsorted = np.nonzero((d2[:, 1:] <= d2[:, :-1]).any(1))[0] if kq > 1 else np.zeros(0, np.int64)
+        if len(unsorted):
+            order = np.lexsort((j[unsorted], d2[unsorted]), axis=-1)
+            j[unsorted] = np.take_along_axis(j[unsorted], order, -1)
+            d2[unsorted] = np.take_along_axis(d2[unsorted], order, -1)
         if kq > kk:
             # a tie (or a near-tie the tree may have ordered by rounding) at the K-th place
             near_tie = d2[:, kk] <= d2[:, kk - 1] * (1 + _TIE_RTOL) + 1e-300

@@ -106,6 +106,11 @@ class PointSet:
         return self.positions.shape[1]
 
     @property
+    def depth(self) -> Tensor:
+        """Alias of :attr:`depths` (``(B, V, H, W)``), the name the pipelines' contract uses."""
+        return self.depths
+
+    @property
     def num_views(self) -> int:
         return self.images.shape[1]
 

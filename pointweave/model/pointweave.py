@@ -198,7 +198,9 @@ class PointWeave(nn.Module):
         """
         cfg = self.cfg
         K = int(K or cfg.knn_k)
-        chunk = max(16, int(chunk or cfg.render_chunk))  # >= 16 rows keeps BLAS on one code path
+        if chunk is None:
+            chunk = cfg.render_chunk_gpu if points.device.type == "cuda" else cfg.render_chunk
+        chunk = max(16, int(chunk))  # >= 16 rows keeps BLAS on one code path
         if K < 1:
             raise PointWeaveError(f"K and chunk must be >= 1, got K={K}, chunk={chunk}")
         cams = target_cameras
@@ -229,7 +231,8 @@ class PointWeave(nn.Module):
             with timer("knn"), torch.no_grad():
                 uv, z = cam.project(points.positions.detach().float())
                 in_front = z > eps
-                index = [ProjectedPointIndex(uv[b], in_front[b], backend=knn_backend) for b in range(B)]
+                index = [ProjectedPointIndex(uv[b], in_front[b], backend=knn_backend, workers=torch.get_num_threads())
+                         for b in range(B)]
             origins, dirs = cam.rays()
             origins = origins.reshape(B, N, 3).float()
             dirs = dirs.reshape(B, N, 3).float()
