@@ -9,7 +9,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint venv sysdeps clean bench
+.PHONY: test demo lint venv sysdeps clean
 
 sysdeps:
 	@bash scripts/ensure_sysdeps.sh
@@ -26,6 +26,10 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests; rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected"; exit 1; fi; exit $$rc
+
+demo: $(STAMP)
+	PY=$(BIN)/python bash scripts/make_demo.sh
+	$(BIN)/python -m pytest -q tests/test_flythrough_demo.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check pointweave ingest pipelines tests scripts
