@@ -14,7 +14,7 @@ import sys
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
-COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train")
+COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -88,7 +88,12 @@ def test_torchrun_two_processes_match_one_process_on_the_combined_batch(tmp_path
     a = load_checkpoint(tmp_path / "single" / "last.pt")["model"]
     b = load_checkpoint(tmp_path / "ddp" / "last.pt")["model"]
     assert a.keys() == b.keys()
-    worst = max(float((a[k] - b[k]).abs().max()) for k in a if a[k].is_floating_point())
-    assert worst < 1e-4, f"DDP and single-process parameters differ by {worst}"
+    diffs = torch.cat([(a[k] - b[k]).abs().flatten() for k in a if a[k].is_floating_point()])
+    # Gradients agree to float rounding (~1e-6 relative); AdamW's normalization turns rounding on
+    # near-zero gradients into steps of up to the learning rate, so a few parameters differ by
+    # O(lr) while the rest match to rounding.
+    assert float(diffs.max()) < 2e-3, f"DDP and single-process parameters differ by {float(diffs.max())}"
+    assert float(torch.quantile(diffs, 0.99)) < 1e-5
+    assert int((diffs > 1e-5).sum()) < 0.01 * diffs.numel()
     init = load_checkpoint(tmp_path / "single" / "last.pt")["train"]["step"]
     assert init == 3

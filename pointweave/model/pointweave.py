@@ -182,6 +182,7 @@ class PointWeave(nn.Module):
         chunk: int | None = None,
         timings: dict | None = None,
         knn_backend: str = "auto",
+        retrieval: bool = True,
     ) -> RenderOutput:
         """Render target cameras from a point set.
 
@@ -195,6 +196,8 @@ class PointWeave(nn.Module):
             timings: if given, wall seconds per stage ("knn", "attention", "retrieval", "decoder")
                 are added to it.
             knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
+            retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is
+                all zeros, so the decoder sees only the point features and cues.
         """
         cfg = self.cfg
         K = int(K or cfg.knn_k)
@@ -250,6 +253,8 @@ class PointWeave(nn.Module):
                     x = origins[:, s0:s1] + res.depth.unsqueeze(-1) * dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
                     wmap = retrieve_context(x, points.images, points.cameras, log_depths, views,
                                             clip=cfg.decoder.occlusion_clip)
+                    if not retrieval:
+                        wmap = torch.zeros_like(wmap)
                 parts["z"].append(res.z)
                 parts["cues"].append(torch.stack([res.depth, res.mass, res.entropy, res.gap, res.perp], -1))
                 parts["w"].append(wmap)
