@@ -42,8 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     except PointWeaveError as err:
         print(f"pointweave {args.command}: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"pointweave {args.command}: interrupted; partial outputs were removed", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        # The trainer says where it checkpointed; other jobs have removed their partial outputs.
+        detail = str(err) or "partial outputs were removed"
+        print(f"pointweave {args.command}: interrupted; {detail}", file=sys.stderr)
         return 130
 
 
