@@ -39,7 +39,7 @@ from pointweave.cameras import Cameras
 from pointweave.errors import DegenerateCamerasError, PointWeaveError, SceneError
 from pointweave.normalize import normalize_poses
 from pointweave.scene import Scene
-from pointweave.views import Views, prepare_views
+from pointweave.views import Views, center_crop_box, prepare_views
 
 __all__ = ["Example", "Batch", "example_from_sample", "flip_example", "collate", "worker_init", "ProceduralDataset",
            "PoolDataset", "SceneDataset", "build_pool", "StepSampler", "make_loader", "LoaderBatchFn",
@@ -285,9 +285,7 @@ def _fit_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
     """The crop/resize of :func:`pointweave.views.fit_image` for a depth map ``(H0, W0)``; nearest
     neighbour so no depth is invented across an edge (0 stays 'unknown')."""
     h0, w0 = depth.shape
-    aspect = width / height
-    cw, ch = (round(h0 * aspect), h0) if w0 / h0 > aspect else (w0, round(w0 / aspect))
-    left, top = (w0 - cw) // 2, (h0 - ch) // 2
+    left, top, cw, ch = center_crop_box(h0, w0, height, width)
     crop = np.ascontiguousarray(depth[top:top + ch, left:left + cw], dtype=np.float32)
     return cv2.resize(crop, (width, height), interpolation=cv2.INTER_NEAREST)
 

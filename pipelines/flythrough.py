@@ -29,10 +29,11 @@ import torch
 from torch import Tensor
 
 from pointweave.atomic import atomic_file, check_output
-from pointweave.cameras import Cameras, crop_intrinsics, resize_intrinsics
+from pointweave.cameras import Cameras
 from pointweave.errors import PointWeaveError
 from pointweave.normalize import Similarity
 from pointweave.scene import SCENE_FILE, Scene
+from pointweave.views import fit_intrinsics as views_fit_intrinsics
 
 from .trajectories import (
     CameraPathError,
@@ -165,15 +166,7 @@ def check_outputs(paths: list[Path], overwrite: bool) -> None:
 def fit_intrinsics(K: np.ndarray, height0: int, width0: int, height: int, width: int) -> np.ndarray:
     """``K`` ``(3, 3)`` of a ``height0 x width0`` image after ``pointweave.views.fit_image``'s
     centre crop to the target aspect and resize to ``height x width``."""
-    aspect = width / height
-    if width0 / height0 > aspect:
-        cw, ch = round(height0 * aspect), height0
-    else:
-        cw, ch = width0, round(width0 / aspect)
-    left, top = (width0 - cw) // 2, (height0 - ch) // 2
-    Kt = resize_intrinsics(crop_intrinsics(torch.from_numpy(np.asarray(K, np.float64)), left, top),
-                           width / cw, height / ch)
-    return Kt.numpy()
+    return views_fit_intrinsics(K, height0, width0, height, width)
 
 
 def working_size(aspect_hw: tuple[int, int], long_side: int = ENCODE_LONG_SIDE,

@@ -18,7 +18,7 @@ from .cameras import Cameras, crop_intrinsics, resize_intrinsics
 from .normalize import Similarity, normalize_poses
 from .scene import Scene
 
-__all__ = ["Views", "prepare_views", "fit_image", "DEFAULT_NEAR", "DEFAULT_FAR"]
+__all__ = ["Views", "prepare_views", "fit_image", "fit_intrinsics", "center_crop_box", "DEFAULT_NEAR", "DEFAULT_FAR"]
 
 # Used only when a Scene carries no near/far (ingest always writes them), in the
 # normalized frame where the context cameras lie within 1/1.35 of each other.
@@ -58,6 +58,24 @@ class Views:
         return self.cameras.K.shape[1]
 
 
+def center_crop_box(height0: int, width0: int, height: int, width: int) -> tuple[int, int, int, int]:
+    """``(left, top, crop_w, crop_h)`` of the centred crop of a ``height0 x width0`` image to the
+    aspect of ``height x width`` (LagerNVS crops first, then resizes)."""
+    target_aspect = width / height
+    if width0 / height0 > target_aspect:
+        cw, ch = round(height0 * target_aspect), height0
+    else:
+        cw, ch = width0, round(width0 / target_aspect)
+    return (width0 - cw) // 2, (height0 - ch) // 2, cw, ch
+
+
+def fit_intrinsics(K: np.ndarray, height0: int, width0: int, height: int, width: int) -> np.ndarray:
+    """``K`` ``(3, 3)`` after :func:`fit_image`'s centre crop and resize to ``height x width``."""
+    left, top, cw, ch = center_crop_box(height0, width0, height, width)
+    Kt = torch.from_numpy(np.asarray(K, dtype=np.float64))
+    return resize_intrinsics(crop_intrinsics(Kt, left, top), width / cw, height / ch).numpy()
+
+
 def fit_image(image: np.ndarray, K: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Centre-crop to the target aspect, then resize (LagerNVS order), updating ``K``.
 
@@ -65,18 +83,11 @@ def fit_image(image: np.ndarray, K: np.ndarray, height: int, width: int) -> tupl
     Downscaling uses area interpolation (anti-aliased), upscaling bilinear.
     """
     h0, w0 = image.shape[:2]
-    target_aspect = width / height
-    if w0 / h0 > target_aspect:
-        cw, ch = round(h0 * target_aspect), h0
-    else:
-        cw, ch = w0, round(w0 / target_aspect)
-    left, top = (w0 - cw) // 2, (h0 - ch) // 2
+    left, top, cw, ch = center_crop_box(h0, w0, height, width)
     crop = image[top:top + ch, left:left + cw]
     interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
     out = cv2.resize(crop, (width, height), interpolation=interp)
-    Kt = torch.from_numpy(K)
-    Kt = resize_intrinsics(crop_intrinsics(Kt, left, top), width / cw, height / ch)
-    return np.clip(out, 0.0, 1.0).astype(np.float32), Kt.numpy()
+    return np.clip(out, 0.0, 1.0).astype(np.float32), fit_intrinsics(K, h0, w0, height, width)
 
 
 def prepare_views(
@@ -122,7 +133,7 @@ def prepare_views(
             img, K = fit_image(scene.load_image(i), view.K, H, W)
             images.append(torch.from_numpy(img).permute(2, 0, 1))
         else:
-            _, K = fit_image(np.zeros((view.height, view.width, 3), np.float32), view.K, H, W)
+            K = fit_intrinsics(view.K, view.height, view.width, H, W)
         Ks.append(torch.from_numpy(K))
         near = view.near / sim.scale if view.near is not None else DEFAULT_NEAR
         far = view.far / sim.scale if view.far is not None else DEFAULT_FAR
