@@ -1,0 +1,67 @@
+"""Held-out procedural scenes: the model against the two baselines that need no learning.
+
+Seeds 0..N-1 are never used in training (training sample ids start at
+``TrainConfig.data_seed_offset``). Prints JSON and a table, per regime and overall.
+
+    .venv/bin/python scripts/eval_procedural.py --checkpoint runs/cpu64/last.pt --size 64x64 --num 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ingest.procedural import ProceduralConfig
+from pipelines.baselines import forward_splat, nearest_view
+from pipelines.data import ProceduralDataset, collate
+from pipelines.metrics import psnr
+from pointweave.pretrained import load_model
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--untrained", action="store_true")
+    parser.add_argument("--size", default="64x64", help="WxH")
+    parser.add_argument("--num", type=int, default=50)
+    parser.add_argument("--K", type=int, default=None)
+    parser.add_argument("--json", default=None, help="also write the results here")
+    args = parser.parse_args()
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained)
+    data = ProceduralDataset(ProceduralConfig(size=(h, w), num_context=2, num_target=1))
+    scores: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    with torch.inference_mode():
+        for seed in tqdm(range(args.num), desc="held-out scenes"):
+            batch = collate([data[seed]])
+            points = model.encode(batch.context)
+            render = model.render(points, batch.target_cameras, K=args.K).image.clamp(0, 1)
+            near = nearest_view(batch.context.cameras, batch.context.images, batch.target_cameras)[0]
+            splat = forward_splat(batch.context.cameras, batch.context.images, points.depths,
+                                  batch.target_cameras)[0]
+            gt = batch.target_images
+            for method, image in (("model", render), ("nearest", near), ("splat", splat)):
+                value = float(psnr(image, gt).mean())
+                scores[batch.regimes[0]][method].append(value)
+                scores["all"][method].append(value)
+    result = {"checkpoint": info.checkpoint, "trained": info.trained, "size": [h, w], "num": args.num,
+              "psnr": {regime: {m: float(np.mean(v)) for m, v in methods.items()}
+                       for regime, methods in scores.items()},
+              "count": {regime: len(methods["model"]) for regime, methods in scores.items()}}
+    print(json.dumps(result, indent=1))
+    print(f"{'regime':<10} {'n':>3} {'model':>7} {'splat':>7} {'nearest':>8}")
+    for regime, methods in result["psnr"].items():
+        print(f"{regime:<10} {result['count'][regime]:>3} {methods['model']:>7.2f} {methods['splat']:>7.2f} "
+              f"{methods['nearest']:>8.2f}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
