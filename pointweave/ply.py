@@ -286,6 +286,22 @@ def _read_companion(companion: Path, meta: dict, sidecar: Path) -> dict[str, np.
 
 def load_ply(path: str | os.PathLike, device: str | torch.device = "cpu",
              verify_checksum: bool = True) -> tuple[PointSet, PlyInfo]:
+    """Read :func:`save_ply`'s files back; see :func:`_load_ply`. A sidecar whose fields have the
+    wrong types or values (an edited or foreign file) is a :class:`PlyError` too, never a crash."""
+    try:
+        return _load_ply(path, device, verify_checksum)
+    except PlyError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as err:
+        sidecar, _ = sidecar_paths(path)
+        detail = (str(err).splitlines() or [""])[0][:100]
+        raise PlyError(f"{path}: its sidecar {sidecar.name} does not describe this point set "
+                       f"({type(err).__name__}: {detail}); export the points again with `pointweave export-ply`"
+                       ) from None
+
+
+def _load_ply(path: str | os.PathLike, device: str | torch.device = "cpu",
+              verify_checksum: bool = True) -> tuple[PointSet, PlyInfo]:
     """Read :func:`save_ply`'s files back into a :class:`PointSet` (batch 1) and its :class:`PlyInfo`.
 
     Every attribute comes back bit-identical. ``verify_checksum`` refuses a PLY whose SHA-256

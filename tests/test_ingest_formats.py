@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import struct
 from pathlib import Path
 
@@ -94,9 +95,13 @@ def test_fox_cameras_look_at_a_common_point_and_are_undistorted(tmp_path):
     depths = np.einsum("nj,nj->n", w2c[:, 2, :3], np.broadcast_to(point, centers.shape)) + w2c[:, 2, 3]
     assert np.all(depths > 0)  # the common point is in front of every camera (fails without the axis flip)
 
-    # Import four frames (by absolute path) and check the OPENCV distortion was removed.
-    subset = dict(meta, frames=[dict(f, file_path=str(src / f["file_path"])) for f in meta["frames"][:4]])
+    # Import four frames (copied: paths in a dataset file may not leave its folder) and check the
+    # OPENCV distortion was removed.
+    subset = dict(meta, frames=meta["frames"][:4])
     (tmp_path / "t").mkdir()
+    for f in subset["frames"]:
+        (tmp_path / "t" / f["file_path"]).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(src / f["file_path"], tmp_path / "t" / f["file_path"])
     (tmp_path / "t" / "transforms.json").write_text(json.dumps(subset))
     scene, report = import_transforms_json(tmp_path / "t", tmp_path / "scene",
                                            ImportOptions(working_size=480, progress=False))

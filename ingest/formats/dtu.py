@@ -66,7 +66,7 @@ def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: Impor
     with report.stage("read"):
         try:
             data = dict(np.load(path))
-        except (OSError, ValueError) as err:
+        except (OSError, ValueError, EOFError) as err:
             raise IngestError(f"{path}: cannot read ({err})") from None
         keys = sorted((k for k in data if k.startswith("world_mat_") and not k.startswith("world_mat_inv")),
                       key=_index)
@@ -81,9 +81,15 @@ def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: Impor
         posed = []
         for key, image in zip(keys, images, strict=True):
             i = _index(key)
-            P = data[key].astype(np.float64)
-            if normalized:
-                P = P @ data[f"scale_mat_{i}"].astype(np.float64)
+            P = np.asarray(data[key], dtype=np.float64) if data[key].dtype.kind in "fiu" else np.zeros(0)
+            S = data.get(f"scale_mat_{i}") if normalized else None
+            if P.shape not in ((3, 4), (4, 4)) or not np.all(np.isfinite(P)):
+                raise IngestError(f"{path}: {key} must be a finite 3x4 or 4x4 projection, got shape {P.shape}")
+            if S is not None:
+                S = np.asarray(S, dtype=np.float64) if S.dtype.kind in "fiu" else np.zeros(0)
+                if S.shape != (4, 4) or not np.all(np.isfinite(S)):
+                    raise IngestError(f"{path}: scale_mat_{i} must be a finite 4x4 matrix, got shape {S.shape}")
+                P = (P if P.shape == (4, 4) else np.vstack([P, [0.0, 0.0, 0.0, 1.0]])) @ S
             try:
                 K, w2c = decompose_projection(P)
             except ValueError as err:

@@ -33,8 +33,10 @@ def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         data = np.load(path)
     except (OSError, ValueError) as err:
         raise IngestError(f"{path}: cannot read ({err})") from None
-    if data.ndim != 2 or data.shape[1] != 17:
-        raise IngestError(f"{path}: expected an (N, 17) array, got shape {data.shape}")
+    if data.ndim != 2 or data.shape[1] != 17 or data.shape[0] == 0:
+        raise IngestError(f"{path}: expected an (N, 17) array with N >= 1, got shape {data.shape}")
+    if not np.issubdtype(data.dtype, np.number) or not np.all(np.isfinite(data)):
+        raise IngestError(f"{path}: holds NaN, inf or non-numbers; re-export the LLFF poses")
     blocks = data[:, :15].reshape(-1, 3, 5)
     c2w = np.stack([c2w_opengl_from_llff(b[:, :4]) for b in blocks])
     return c2w, blocks[:, :, 4], data[:, 15:17]

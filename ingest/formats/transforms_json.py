@@ -40,8 +40,13 @@ def find_transforms(folder: Path) -> list[Path]:
     return found
 
 
-def _resolve_image(root: Path, file_path: str) -> Path:
+def _resolve_image(root: Path, file_path: str, where: str = "") -> Path:
+    if not isinstance(file_path, str) or not file_path:
+        raise IngestError(f"{where}: 'file_path' must be a path string, got {file_path!r}")
     path = (root / file_path).resolve()
+    if not path.is_relative_to(root.resolve()):
+        # a dataset file must not make us read (and copy) files from elsewhere on the disk
+        raise IngestError(f"{where}: file_path {file_path!r} leaves the dataset folder {root}")
     if path.suffix:
         return path
     for suffix in (".png", ".jpg", ".jpeg", ".exr"):
@@ -101,13 +106,16 @@ def import_transforms_json(source: str | os.PathLike, out: str | os.PathLike,
             report.images_found += len(frames)
             for k, frame in enumerate(frames):
                 where = f"{path}: frame {k}"
-                if "file_path" not in frame or "transform_matrix" not in frame:
+                if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
                     raise IngestError(f"{where}: needs 'file_path' and 'transform_matrix'")
-                image_path = _resolve_image(path.parent, frame["file_path"])
+                image_path = _resolve_image(path.parent, frame["file_path"], where)
                 if not image_path.is_file():
                     report.skip(image_path, f"listed in {path.name} but missing")
                     continue
-                c2w = np.array(frame["transform_matrix"], dtype=np.float64)
+                try:
+                    c2w = np.array(frame["transform_matrix"], dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix") from None
                 if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
                     raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix")
                 w2c = w2c_from_c2w_opengl(c2w)
