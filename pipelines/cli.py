@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
 COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt")
+
+
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,6 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
+    if threading.current_thread() is threading.main_thread():
+        # `kill`, a CI timeout or a scheduler's SIGTERM cleans up like Ctrl-C: every job writes
+        # to temporary names and removes them on KeyboardInterrupt.
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args._run(args) or 0)
     except PointWeaveError as err:
