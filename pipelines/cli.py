@@ -8,6 +8,7 @@ Each subcommand lives in ``pipelines/commands/<name>.py`` and provides ``HELP``,
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import signal
 import sys
@@ -17,6 +18,10 @@ from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
 COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt")
+
+
+# Disk full, quota, read-only file system, no permission: the user's fix, not a bug to trace.
+_WRITE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
 
 
 def _terminate(signum, frame) -> None:
@@ -51,6 +56,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except PointWeaveError as err:
         print(f"pointweave {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in _WRITE_ERRORS:
+            raise
+        where = err.filename or "an output file"
+        print(f"pointweave {args.command}: error: {where}: {err.strerror}; free some space or choose another "
+              "output location (nothing was left half-written)", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:
         # The trainer says where it checkpointed; other jobs have removed their partial outputs.

@@ -96,3 +96,26 @@ def test_training_killed_mid_run_resumes_from_its_checkpoint(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-1500:]
     assert load_checkpoint(ckpt)["train"]["step"] == step + 1
+
+
+def test_full_disk_gives_one_line_and_no_output(scene, tmp_path, monkeypatch, capsys):
+    import errno
+    import os
+
+    import numpy as np
+
+    from pipelines.cli import main
+
+    real = np.savez
+
+    def full_disk(file, *args, **kwargs):
+        real(file, *args, **kwargs)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(file))
+
+    monkeypatch.setattr(np, "savez", full_disk)
+    out = tmp_path / "points.ply"
+    assert main(["export-ply", str(scene), "-o", str(out), "--untrained"]) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if ": error: " in line]
+    assert len(lines) == 1 and "No space left on device" in lines[0] and "Traceback" not in err
+    assert not list(tmp_path.glob("points*")) and not _no_temporaries(tmp_path)
