@@ -341,6 +341,11 @@ def _load_ply(path: str | os.PathLike, device: str | torch.device = "cpu",
     shown = _take(cloud, "positions", path, M, columns=3).astype(np.float64)
     shown_dirs = _take(cloud, "normals", path, M, columns=3).astype(np.float64)
     _take(cloud, "colors", path, M, columns=3)
+    for name, values in (("x y z", shown), ("model_x..z", positions), ("b_*", base), ("A_*", mats)):
+        if not np.all(np.isfinite(values)):
+            # open3d fills what a cut-short file lacks instead of failing
+            raise PlyError(f"{path}: {name} holds NaN or inf: the vertex data is truncated or corrupt; "
+                           "export the points again")
 
     try:
         similarity = Similarity.from_dict(meta["similarity"])

@@ -28,7 +28,10 @@ def main() -> None:
     torch.manual_seed(0)
     model = PointWeave("cpu")
     ckpt = save_checkpoint(good / "untrained.pt", model.state_dict(), "cpu", model.cfg.to_dict())
-    cases = build_corpus(root / "bad", good / "scene", ckpt)
+    from pipelines.cli import main as cli
+
+    cli(["export-ply", str(good / "scene"), "-o", str(good / "points.ply"), "--untrained", "--overwrite"])
+    cases = build_corpus(root / "bad", good / "scene", ckpt, good / "points.ply")
     images = image_corpus(root / "images")
     listing = [{"name": c.name, "command": ["pointweave", *c.argv], "must_name": c.names} for c in cases]
     (root / "cases.json").write_text(json.dumps({"cases": listing, "images": [str(p) for p in images]}, indent=1))

@@ -53,7 +53,7 @@ def _scene_json(folder: Path, edit) -> Path:
     return folder
 
 
-def build_corpus(root: Path, good_scene: Path, good_checkpoint: Path) -> list[Case]:
+def build_corpus(root: Path, good_scene: Path, good_checkpoint: Path, good_ply: Path | None = None) -> list[Case]:
     """Write every broken input under ``root``; ``good_scene``/``good_checkpoint`` are valid ones
     the cases that break only one thing (a camera path, a checkpoint) run against."""
     root = Path(root)
@@ -88,6 +88,13 @@ def build_corpus(root: Path, good_scene: Path, good_checkpoint: Path) -> list[Ca
         shutil.copy(same / "p0.jpg", same / f"p{i}.jpg")
     cases.append(Case("identical photos (SfM degenerate)", ["ingest", str(same), "-o", str(out / "s4")],
                       "identical_photos", out / "s4"))
+
+    apart = root / "no_overlap_photos"
+    apart.mkdir()
+    for i in range(2):  # unrelated noise: SIFT finds features, nothing matches
+        _jpeg(apart / f"q{i}.jpg", size=(240, 320), seed=100 + i)
+    cases.append(Case("two photos with no overlap", ["ingest", str(apart), "-o", str(out / "s5")],
+                      "no_overlap_photos", out / "s5"))
 
     # ---------------------------------------------------------------- scene.json
     def drop_key(d):
@@ -169,6 +176,48 @@ def build_corpus(root: Path, good_scene: Path, good_checkpoint: Path) -> list[Ca
     for path in (ply_missing, ply_trunc):
         cases.append(Case(f"PLY {path.stem}", ["render", "--points", str(path), "-o", str(out / f"{path.stem}.mp4")],
                           path.name, out / f"{path.stem}.mp4"))
+    if good_ply is not None:
+        cases += _ply_cases(root, Path(good_ply), out)
+    return cases
+
+
+def _ply_cases(root: Path, good_ply: Path, out: Path) -> list[Case]:
+    """A real export with one property removed, and one with its vertex data cut short; their
+    sidecars are re-signed so the check that fires is the one about the PLY itself."""
+    import hashlib
+
+    import open3d as o3d
+
+    from pointweave.ply import sidecar_paths
+
+    cases = []
+    sidecar, companion = sidecar_paths(good_ply)
+
+    def copy_with(name: str, write) -> Path:
+        target = root / f"{name}.ply"
+        write(target)
+        side, comp = sidecar_paths(target)
+        meta = json.loads(sidecar.read_text())
+        meta["ply"]["file"] = target.name
+        meta["ply"]["sha256"] = hashlib.sha256(target.read_bytes()).hexdigest()
+        meta["companion"]["file"] = comp.name
+        side.write_text(json.dumps(meta))
+        shutil.copy(companion, comp)
+        return target
+
+    def drop_property(target: Path) -> None:
+        cloud = o3d.t.io.read_point_cloud(str(good_ply))
+        del cloud.point["b_3"]
+        o3d.t.io.write_point_cloud(str(target), cloud)
+
+    def cut_vertices(target: Path) -> None:
+        data = good_ply.read_bytes()
+        target.write_bytes(data[: len(data) * 2 // 3])
+
+    for name, write in (("ply_without_b_3", drop_property), ("ply_cut_short", cut_vertices)):
+        path = copy_with(name, write)
+        cases.append(Case(f"PLY {name}", ["render", "--points", str(path), "-o", str(out / f"{name}.mp4")],
+                          path.name, out / f"{name}.mp4"))
     return cases
 
 

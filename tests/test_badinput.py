@@ -22,12 +22,16 @@ def corpus(tmp_path_factory):
     torch.manual_seed(0)
     model = PointWeave("cpu")
     good_ckpt = save_checkpoint(root / "good.pt", model.state_dict(), "cpu", model.cfg.to_dict())
-    return build_corpus(root / "bad", good_scene, good_ckpt)
+    from pipelines.cli import main
+
+    assert main(["export-ply", str(good_scene), "-o", str(root / "good.ply"), "--untrained"]) == 0
+    return build_corpus(root / "bad", good_scene, good_ckpt, root / "good.ply")
 
 
 def _case_ids():
     # names only, for readable test ids; the real cases are built in the fixture
     return ["empty folder", "folder without images", "only unreadable photos", "identical photos (SfM degenerate)",
+            "two photos with no overlap", "PLY ply_without_b_3", "PLY ply_cut_short",
             "scene.json missing key", "scene.json wrong type", "scene.json NaN pose", "scene.json non-rotation",
             "scene.json negative focal", "scene.json not JSON", "transforms.json malformed",
             "poses_bounds.npy wrong shape", "camera_path.json NaN", "camera_path.json malformed",
