@@ -124,6 +124,7 @@ class FlythroughConfig:
     overwrite: bool = False
     progress: bool = True
     seed: int = 0
+    adapt_seconds: float = 0.0          # > 0: per-scene adaptation (pipelines.adapt) before encoding
     ingest_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -468,6 +469,14 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
                              seed=cfg.seed)
     stages["load_model"] = time.perf_counter() - t0
+    if cfg.adapt_seconds > 0:
+        # the accuracy end of the dial: fine-tune on this scene's own photos first
+        from pipelines.adapt import AdaptConfig, adapt
+
+        t0 = time.perf_counter()
+        adapt(model, scene, AdaptConfig(seconds=cfg.adapt_seconds, seed=cfg.seed), device=device,
+              progress=cfg.progress)
+        stages["adapt"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     V = cfg.context or default_context_count(scene)

@@ -65,3 +65,13 @@ def test_adapt_command_writes_a_loadable_checkpoint(scene_dir, tmp_path, capsys)
     assert info.trained and info.preset == "cpu"
     assert main(["adapt", str(scene_dir), "-o", str(out), "--untrained", "--max-steps", "1"]) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+def test_flythrough_adapts_before_encoding_when_asked(scene_dir, tmp_path):
+    from pipelines.cli import main
+
+    out = tmp_path / "fly.mp4"
+    assert main(["flythrough", str(scene_dir), "-o", str(out), "--untrained", "--frames", "3", "--size", "32x32",
+                 "--adapt-seconds", "1", "--quiet"]) == 0
+    timings = json.loads((tmp_path / "fly_timings.json").read_text())
+    assert timings["stages_s"]["adapt"] > 0

@@ -69,7 +69,7 @@ def config_from_args(args: argparse.Namespace):
         "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
         "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
-        "overwrite": "overwrite", "seed": "seed",
+        "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
     }
     kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
     kwargs["progress"] = not getattr(args, "quiet", False)

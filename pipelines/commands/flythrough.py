@@ -20,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     add_render_arguments(parser)
     add_model_arguments(parser)
+    parser.add_argument("--adapt-seconds", type=float, default=0.0, metavar="N",
+                        help="fine-tune the model on this scene's own photos for N seconds before encoding "
+                             "(slower, more accurate; see `pointweave adapt`)")
 
 
 def run(args: argparse.Namespace) -> int:
