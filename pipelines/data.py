@@ -175,7 +175,13 @@ def collate(examples: Sequence[Example]) -> Batch:
 
 
 def worker_init(_worker_id: int = 0) -> None:
-    """Data-loader worker set-up: one thread (see the module docstring)."""
+    """Data-loader worker set-up: one thread (see the module docstring). Workers ignore SIGINT and
+    SIGTERM so a Ctrl-C or a `kill` of the whole process group reaches only the trainer, which
+    checkpoints and shuts its workers down (a worker dying first would abort it unsaved)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
 
