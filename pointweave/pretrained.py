@@ -70,8 +70,8 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
         preset: preset name; with a checkpoint, defaults to (and must match) the checkpoint's.
         checkpoint: a file from :func:`~pointweave.checkpoint.save_checkpoint`; default: the shipped
             ``pointweave/weights/<preset>.pt``.
-        allow_untrained: when no checkpoint is given and none is shipped, build random weights
-            (seeded with ``seed``, so runs are reproducible) instead of raising; warns once.
+        allow_untrained: with no checkpoint given, build random weights (seeded with ``seed``, so
+            runs are reproducible) instead of the shipped ones (``--untrained``); warns once.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -79,9 +79,11 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
 
     if checkpoint is None:
         shipped = shipped_weights_path(preset or DEFAULT_PRESET)
-        if shipped.is_file():
+        if allow_untrained:
+            pass  # asked for explicitly (--untrained): seeded random weights even when weights are shipped
+        elif shipped.is_file():
             checkpoint = shipped
-        elif not allow_untrained:
+        else:
             raise PointWeaveError(
                 f"no trained weights for preset {preset or DEFAULT_PRESET!r}: {shipped} is not shipped yet; pass "
                 "--checkpoint PATH (from `pointweave train`), or --untrained to run the pipeline with random weights")
