@@ -9,6 +9,7 @@ Seeds 0..N-1 are never used in training (training sample ids start at
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections import defaultdict
 
@@ -30,11 +31,18 @@ def main() -> None:
     parser.add_argument("--size", default="64x64", help="WxH")
     parser.add_argument("--num", type=int, default=50)
     parser.add_argument("--K", type=int, default=None)
+    parser.add_argument("--photometric", choices=["realistic", "consistent"], default="realistic",
+                        help="realistic: the training generator (each view its own exposure and white balance, "
+                             "which no method can predict for a target); consistent: one exposure per capture "
+                             "(noise, blur, JPEG and vignetting kept)")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
     w, h = (int(v) for v in args.size.lower().split("x"))
     model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained)
-    data = ProceduralDataset(ProceduralConfig(size=(h, w), num_context=2, num_target=1))
+    cfg = ProceduralConfig(size=(h, w), num_context=2, num_target=1)
+    if args.photometric == "consistent":
+        cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=0.0, white_balance_sigma=0.0)
+    data = ProceduralDataset(cfg)
     scores: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     with torch.inference_mode():
         for seed in tqdm(range(args.num), desc="held-out scenes"):
@@ -50,6 +58,7 @@ def main() -> None:
                 scores[batch.regimes[0]][method].append(value)
                 scores["all"][method].append(value)
     result = {"checkpoint": info.checkpoint, "trained": info.trained, "size": [h, w], "num": args.num,
+              "photometric": args.photometric,
               "psnr": {regime: {m: float(np.mean(v)) for m, v in methods.items()}
                        for regime, methods in scores.items()},
               "count": {regime: len(methods["model"]) for regime, methods in scores.items()}}

@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-weight", type=float, default=d.depth_weight,
                         help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
+    parser.add_argument("--exposure-sigma", type=float, default=None,
+                        help="procedural data: log-gain std of the exposure drift between views (default: the "
+                             "generator's 0.15; lower = less unpredictable target brightness)")
     parser.add_argument("--pool", default=None, help="train on a pre-generated sample pool folder")
     parser.add_argument("--scenes", nargs="*", default=None, help="train on these Scene folders instead")
     parser.add_argument("--workers", type=int, default=d.num_workers, help="data-loader workers (single-threaded)")
@@ -61,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _dataset(args, size):
+    import dataclasses
+
     from ingest.procedural import ProceduralConfig
     from pipelines.data import PoolDataset, ProceduralDataset, SceneDataset
 
@@ -68,7 +73,10 @@ def _dataset(args, size):
         return SceneDataset(args.scenes, size=size, num_context=args.context, num_target=args.targets)
     if args.pool:
         return PoolDataset(args.pool)
-    return ProceduralDataset(ProceduralConfig(size=size, num_context=args.context, num_target=args.targets))
+    cfg = ProceduralConfig(size=size, num_context=args.context, num_target=args.targets)
+    if getattr(args, "exposure_sigma", None) is not None:
+        cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=args.exposure_sigma)
+    return ProceduralDataset(cfg)
 
 
 def make_loss(cfg):
