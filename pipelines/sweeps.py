@@ -45,6 +45,9 @@ method's valid pixels only. World-scale settings have every pixel valid.
 Methods: ``model`` (PointWeave: encode the context once, render each transformed camera),
 ``nearest`` (the nearest context photo as is) and ``splat`` (context pixels forward-splatted with
 the model's depth), called exactly as :func:`pipelines.evaluate.evaluate_scene` calls them.
+On evenly spaced rings (Middlebury) the middle target is equally far from both context views,
+so ``nearest``'s choice is a float tie-break that can flip between the normalized and the raw
+frame: a ``scale`` vs ``scale_unnormalized`` gap of ``nearest`` there is that tie, not scale.
 
 Averages: per setting, the mean over the targets of an entry, then over entries (per set), then
 over sets; per axis, the mean over that axis's settings (the paper's Table 5 numbers).
