@@ -106,7 +106,7 @@ def adapt(model: nn.Module, scene: Scene, cfg: AdaptConfig, device: str | torch.
         step += 1
         log.append({"step": step, "seconds": spent, "loss": float(loss.detach()), **parts})
         bar.update(min(dt, max(0.0, cfg.seconds - bar.n)))
-        bar.set_postfix_str(f"step {step}, loss {float(loss):.4f}")
+        bar.set_postfix_str(f"step {step}, loss {float(loss.detach()):.4f}")
     bar.close()
     if callback is not None:
         callback(model, spent)
