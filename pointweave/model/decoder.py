@@ -32,9 +32,10 @@ class LayerNorm2d(nn.Module):
         dtype = x.dtype
         x = x.float()
         mu = x.mean(1, keepdim=True)
-        var = (x - mu).pow(2).mean(1, keepdim=True)
-        y = (x - mu) / torch.sqrt(var + self.eps)
-        y = self.weight.float().view(1, -1, 1, 1) * y + self.bias.float().view(1, -1, 1, 1)
+        centred = x - mu  # once, not twice: full-resolution elementwise passes dominate the CPU decoder
+        var = (centred * centred).mean(1, keepdim=True)
+        y = centred * torch.rsqrt(var + self.eps)
+        y = torch.addcmul(self.bias.float().view(1, -1, 1, 1), self.weight.float().view(1, -1, 1, 1), y)
         return y.to(dtype)
 
 
