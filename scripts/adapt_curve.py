@@ -90,7 +90,7 @@ def score(model, scene: Scene, triplets, size, baselines: bool, grid_path: Path 
 
 
 def run_curve(path: Path, params: str, args, out: Path) -> list[dict]:
-    scene = scene_for(path, out / ".pointweave_scenes")
+    scene = scene_for(path, out.parent / ".pointweave_scenes")  # shared with the eval and sweep outputs beside it
     triplets = held_out_triplets(len(scene), args.targets)
     holdout = sorted({t for _, t, _ in triplets})
     size = (args.size, args.size)
