@@ -17,7 +17,7 @@ import threading
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
-COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt")
+COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt", "bench")
 
 
 # Disk full, quota, read-only file system, no permission: the user's fix, not a bug to trace.

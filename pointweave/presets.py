@@ -23,8 +23,10 @@ __all__ = [
     "BackboneConfig",
     "AttentionConfig",
     "DecoderConfig",
+    "PointBudget",
     "ModelConfig",
     "PRESETS",
+    "POINT_BUDGETS",
     "get_preset",
     "describe_preset",
     "preset_names",
@@ -104,6 +106,63 @@ class DecoderConfig:
 
 
 @dataclass
+class PointBudget:
+    """The adaptive point budget applied at the end of ``encode`` (see :mod:`pointweave.model.budget`).
+
+    Points are lifted from every context pixel on the stride-4 grid, so a surface seen by several
+    views carries one copy per view, and cells whose depth match was unsure carry points of
+    little use. The budget drops, in this order:
+
+    * ``grid_step``: all but every ``grid_step``-th point per axis of each view's lifting grid
+      (1 keeps all; 2 is the "stride 8" setting: M / 4).
+    * confidence (modes ``"confidence"`` and ``"merge+confidence"``): points whose confidence,
+      the cost volume's largest match probability, is below ``min_confidence`` (with D
+      candidates it lies in [1/D, 1]).
+    * merge (modes ``"merge"`` and ``"merge+confidence"``): a point of view v that projects into
+      a cell of an earlier view u < v holding a kept point at the same depth
+      (``|log z_u(p) − log z_u(kept)| < merge_tolerance``) is a duplicate of that point and is
+      dropped; the earlier view's copy stays.
+
+    Attributes:
+        mode: ``"off"``, ``"merge"``, ``"confidence"`` or ``"merge+confidence"``.
+        merge_tolerance: relative depth agreement for the merge test (log-depth difference).
+        min_confidence: confidence threshold of the confidence test.
+        grid_step: keep every ``grid_step``-th lifting-grid point per axis (1 = all).
+        in_training: apply the budget in training mode too (default off: the shipped weights were
+            trained on the full point set, and the budget is an inference-time saving).
+    """
+
+    mode: Literal["off", "merge", "confidence", "merge+confidence"] = "off"
+    merge_tolerance: float = 0.05
+    min_confidence: float = 0.1
+    grid_step: int = 1
+    in_training: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("off", "merge", "confidence", "merge+confidence"):
+            raise PointWeaveError(f"unknown point budget mode {self.mode!r}; valid: off, merge, confidence, "
+                                  "merge+confidence")
+        if int(self.grid_step) != self.grid_step or self.grid_step < 1:
+            raise PointWeaveError(f"point budget grid_step must be an integer >= 1, got {self.grid_step}")
+        if not self.merge_tolerance >= 0 or not 0 <= self.min_confidence <= 1:
+            raise PointWeaveError("point budget needs merge_tolerance >= 0 and min_confidence in [0, 1], got "
+                                  f"{self.merge_tolerance} and {self.min_confidence}")
+
+    @property
+    def merges(self) -> bool:
+        return self.mode in ("merge", "merge+confidence")
+
+    @property
+    def thresholds(self) -> bool:
+        return self.mode in ("confidence", "merge+confidence")
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the budget keeps every point."""
+        return self.mode == "off" and self.grid_step == 1
+
+
+@dataclass
 class ModelConfig:
     """Everything that fixes a PointWeave network's shape.
 
@@ -117,6 +176,9 @@ class ModelConfig:
         render_chunk: default number of target pixels processed at once on the CPU (2048 keeps the
             per-pair tensors in cache: 25 % faster than 8192 at 256², K = 20).
         render_chunk_gpu: the same on CUDA, where fewer, larger kernels pay.
+        point_budget: the adaptive point budget applied at the end of ``encode``. None (the
+            default) means the preset's, looked up by ``name`` (:data:`POINT_BUDGETS`), so a
+            checkpoint written before this field existed gets its preset's default.
     """
 
     name: str = "paper"
@@ -130,6 +192,13 @@ class ModelConfig:
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     attention: AttentionConfig = field(default_factory=AttentionConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    point_budget: PointBudget | None = None
+
+    def __post_init__(self) -> None:
+        if self.point_budget is None:
+            self.point_budget = copy.deepcopy(POINT_BUDGETS.get(self.name, PointBudget()))
+        elif isinstance(self.point_budget, dict):  # from asdict() output (checkpoints, JSON)
+            self.point_budget = PointBudget(**self.point_budget)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -149,6 +218,19 @@ class ModelConfig:
         return cls(**data, backbone=BackboneConfig(**bb), attention=AttentionConfig(**att),
                    decoder=DecoderConfig(**dec))
 
+
+#: Each preset's default point budget (what ``ModelConfig.point_budget = None`` resolves to).
+#: ``paper`` keeps every point, as the paper does. ``cpu`` keeps every point too, by measurement
+#: (``scripts/bench_budget.py``: shipped weights, 256², 3 neighbour triplets per real set): the
+#: merge (tolerance 0.05) keeps 80 / 95 / 87 % of the points on temple / fox / fern for
+#: −0.11 / +0.01 / −0.01 dB, short of the issue's target (≥ 30 % fewer at ≤ 0.1 dB), because
+#: these weights' depths disagree across views (median |Δ log z| 0.07 / 0.42 / 0.12 where a view's
+#: points land in the other), and render time does not fall with M anyway (its per-pixel work is
+#: set by K). Revisit when the depth is better: the merge's ceiling with 2 views is ~50 %.
+POINT_BUDGETS: dict[str, PointBudget] = {
+    "paper": PointBudget(mode="off"),
+    "cpu": PointBudget(mode="off"),
+}
 
 #: The paper's model: C = 32, R = 8, K = 20, stride 4, DepthSplat-small-sized backbone
 #: (UniMatch CNN 64/96/128 → 128, 6 transformer blocks with 2×2 windows, D = 128 candidates,
@@ -205,7 +287,8 @@ def describe_preset(name: str) -> str:
     counts = model.parameter_counts()
     lines = [f"preset {name}: C={cfg.point_dim} R={cfg.rank} K={cfg.knn_k} stride={cfg.stride} "
              f"D={cfg.backbone.num_depth_candidates} ({cfg.backbone.depth_sampling} depth) "
-             f"decoder width={cfg.decoder.width}"]
+             f"decoder width={cfg.decoder.width} point budget={cfg.point_budget.mode}"
+             + (f" (grid step {cfg.point_budget.grid_step})" if cfg.point_budget.grid_step > 1 else "")]
     for part, n in counts.items():
         lines.append(f"  {part:<12} {n:>12,d}  ({n / 1e6:.2f} M)")
     return "\n".join(lines)

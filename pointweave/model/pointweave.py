@@ -28,6 +28,7 @@ from ..presets import ModelConfig, get_preset
 from ..views import Views
 from .attention import RayPointAttention, ray_frame
 from .backbone import DepthBackbone, depth_from_tau
+from .budget import apply_budget
 from .decoder import NAFDecoder
 from .knn import ProjectedPointIndex
 from .points import PointHeads, PointSet, lift_points
@@ -157,7 +158,7 @@ class PointWeave(nn.Module):
         base, mats = self.point_heads(q)  # b_j, A_j
         colors = F.avg_pool2d(images.reshape(B * V, 3, H, W).float(), s)
         colors = colors.reshape(B, V, 3, h, w).permute(0, 1, 3, 4, 2).reshape(B, V * h * w, 3)
-        return PointSet(
+        points = PointSet(
             positions=positions,
             base=base,
             mats=mats,
@@ -172,6 +173,8 @@ class PointWeave(nn.Module):
             far=far,
             coarse_depths=out.coarse_depth,
         )
+        # the adaptive point budget (issue #7): inference only unless the budget says in_training
+        return apply_budget(points, self.cfg.point_budget, stride=s, training=self.training)
 
     # ------------------------------------------------------------------ §3.2–3.3
     def render(

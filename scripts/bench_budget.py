@@ -1,0 +1,151 @@
+#!/usr/bin/env python3
+"""Measure the adaptive point budget on the real sets: points kept, PSNR/SSIM change, render time.
+
+Not a test. For each scene, ``--triplets`` neighbour triplets (views i, i + 2 as context, i + 1
+as the target, spread over the scene as ``pointweave eval`` spreads them) at ``--size``: encode
+once with every point (the budget off), then apply each budget variant to that same point set
+and render the target with the preset's K. PSNR/SSIM are the changes against the full set on
+the same targets (mean over the triplets); render time is the median of ``--repeats`` renders
+after a warm-up, on the first triplet (process CPU time with ``--clock cpu``, steadier on a
+busy machine: run with one thread).
+
+A variant is ``MODE`` or ``MODE:key=value,...`` with the fields of
+:class:`pointweave.presets.PointBudget`, e.g. ``off:grid_step=2`` (the stride-8 budget),
+``merge:merge_tolerance=0.05``, ``merge+confidence:merge_tolerance=0.05,min_confidence=0.15``,
+optionally followed by ``@K`` to render it with another K (``off@10``: every point, K = 10). The
+reference is always every point at the preset's K.
+
+    OMP_NUM_THREADS=1 python scripts/bench_budget.py --clock cpu -o out/bench_budget.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from dataclasses import asdict, fields
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+
+from pipelines.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E402
+from pipelines.commands._scenes import scene_for  # noqa: E402
+from pipelines.metrics import psnr, ssim  # noqa: E402
+from pointweave.atomic import atomic_file  # noqa: E402
+from pointweave.model.budget import apply_budget  # noqa: E402
+from pointweave.presets import PointBudget  # noqa: E402
+from pointweave.pretrained import load_model  # noqa: E402
+from pointweave.views import prepare_views  # noqa: E402
+
+SCENES = ["../shared/data/middlebury_templeRing", "../shared/data/fox", "../shared/data/llff_fern"]
+VARIANTS = [
+    "off:grid_step=2",
+    "confidence:min_confidence=0.1", "confidence:min_confidence=0.15", "confidence:min_confidence=0.2",
+    "merge:merge_tolerance=0.02", "merge:merge_tolerance=0.05", "merge:merge_tolerance=0.1",
+    "merge+confidence:merge_tolerance=0.05,min_confidence=0.1",
+    "merge+confidence:merge_tolerance=0.05,min_confidence=0.15",
+]
+
+
+def parse_variant(text: str) -> tuple[PointBudget, int | None]:
+    """``MODE[:key=value,...][@K]`` -> the budget and the render K (None: the preset's)."""
+    text, _, k = text.partition("@")
+    mode, _, rest = text.partition(":")
+    kw = {}
+    types = {f.name: f.type for f in fields(PointBudget)}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if key not in types or key == "mode":
+            raise SystemExit(f"bad variant {text!r}: unknown field {key!r}")
+        kw[key] = int(value) if key == "grid_step" else (value == "true" if key == "in_training" else float(value))
+    return PointBudget(mode=mode, **kw), int(k) if k else None
+
+
+@torch.inference_mode()
+def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget, int | None]]], args) -> dict:
+    clock = CLOCKS[args.clock]
+    device = torch.device("cpu")
+    scene = scene_for(scene_path, Path(args.cache))
+    per_variant: dict[str, dict] = {name: {"points": [], "full": [], "psnr": [], "ssim": [], "render_ms": None}
+                                    for name, _ in [("full", (None, None)), *variants]}
+    for e, (key, entry) in enumerate(_entries(scene, 2, args.triplets)):
+        ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(args.size, args.size))
+        gt = tgt.images[0]
+        with _full_point_set(model):
+            full = model.encode(ctx)
+        if e == 0:
+            model.render(full, tgt.cameras)  # warm-up
+        for name, (budget, k) in [("full", (None, None)), *variants]:
+            pts = full if budget is None else apply_budget(full, budget, stride=model.cfg.stride)
+            if e == 0 and k is not None:
+                model.render(pts, tgt.cameras, K=k)  # warm-up for this K
+            out, t = _timed(lambda p=pts, c=tgt.cameras, k=k: model.render(p, c, K=k), clock, device)
+            times = [t]
+            if e == 0:
+                times += [_timed(lambda p=pts, c=tgt.cameras, k=k: model.render(p, c, K=k), clock, device)[1]
+                          for _ in range(args.repeats - 1)]
+                per_variant[name]["render_ms"] = 1e3 * statistics.median(times)
+            image = out.image[0].clamp(0, 1).float()
+            rec = per_variant[name]
+            rec["points"].append(pts.num_points)
+            rec["full"].append(full.num_points)
+            rec["psnr"].append(float(psnr(image, gt).mean()))
+            rec["ssim"].append(float(ssim(image, gt).mean()))
+        print(f"  {scene_path.name} triplet {key} done", file=sys.stderr, flush=True)
+    base = per_variant["full"]
+    out = {}
+    for name, rec in per_variant.items():
+        n = len(rec["psnr"])
+        out[name] = {
+            "points_kept": sum(rec["points"]) / sum(rec["full"]),
+            "points": statistics.mean(rec["points"]),
+            "psnr": statistics.mean(rec["psnr"]), "ssim": statistics.mean(rec["ssim"]),
+            "d_psnr": statistics.mean(rec["psnr"][i] - base["psnr"][i] for i in range(n)),
+            "d_ssim": statistics.mean(rec["ssim"][i] - base["ssim"][i] for i in range(n)),
+            "d_psnr_worst": min(rec["psnr"][i] - base["psnr"][i] for i in range(n)),
+            "render_ms": rec["render_ms"], "render_ratio": rec["render_ms"] / base["render_ms"],
+            "triplets": n,
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", nargs="*", default=SCENES)
+    ap.add_argument("--variants", nargs="+", default=VARIANTS)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--triplets", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--clock", choices=list(CLOCKS), default="cpu")
+    ap.add_argument("--checkpoint", default=None, help="default: the shipped cpu weights")
+    ap.add_argument("--cache", default="out/.pointweave_scenes", help="where imported datasets are cached")
+    ap.add_argument("-o", "--out", default=None, help="also write the results as JSON")
+    args = ap.parse_args(argv)
+    model, info = load_model("cpu" if args.checkpoint is None else None, args.checkpoint)
+    variants = [(v, parse_variant(v)) for v in args.variants]
+    results = {}
+    for s in args.scenes:
+        results[Path(s).name] = measure(Path(s), model, variants, args)
+    print(f"{args.size}x{args.size}, {args.triplets} triplets per scene, K={model.cfg.knn_k}, {info.checkpoint}, "
+          f"{torch.get_num_threads()} thread(s), {args.clock} clock")
+    print(f"{'scene':<22} {'variant':<58} {'kept':>5} {'PSNR':>6} {'dPSNR':>6} {'worst':>6} {'dSSIM':>7} "
+          f"{'rend ms':>8} {'ratio':>5}")
+    for scene, res in results.items():
+        for name, r in res.items():
+            print(f"{scene:<22} {name:<58} {r['points_kept']:>5.2f} {r['psnr']:>6.2f} {r['d_psnr']:>+6.2f} "
+                  f"{r['d_psnr_worst']:>+6.2f} {r['d_ssim']:>+7.4f} {r['render_ms']:>8.0f} {r['render_ratio']:>5.2f}")
+    if args.out:
+        payload = {"size": args.size, "triplets": args.triplets, "clock": args.clock, "checkpoint": info.checkpoint,
+                   "threads": torch.get_num_threads(),
+                   "variants": {v: {**asdict(b), "K": k or model.cfg.knn_k} for v, (b, k) in variants},
+                   "results": results}
+        with atomic_file(args.out, overwrite=True) as tmp:
+            tmp.write_text(json.dumps(payload, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
