@@ -11,8 +11,8 @@
    exported PLY, with the peak resident memory (``resource.ru_maxrss``), the Python-heap peak
    (``tracemalloc``) and the chunk used.
 
-Writes ``out/bench/flythrough_bench.json`` and prints a table. Without trained weights the model
-runs ``--untrained`` (the timings do not depend on the weights).
+Writes ``out/bench/flythrough_bench.json`` and prints a table. Uses the shipped weights (random ones only when none
+ship: the timings do not depend on the weights).
 """
 
 from __future__ import annotations
@@ -32,6 +32,13 @@ if str(REPO) not in sys.path:  # runnable from a checkout without installing
 TEMPLE = (REPO / ".." / "shared" / "data" / "middlebury_templeRing").resolve()
 
 
+def _untrained(checkpoint: str | None) -> bool:
+    """Random weights only when neither a checkpoint nor shipped weights exist (timings do not depend on them)."""
+    from pointweave.pretrained import DEFAULT_PRESET, shipped_weights_path
+
+    return checkpoint is None and not shipped_weights_path(DEFAULT_PRESET).is_file()
+
+
 def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: str | None) -> dict:
     """Render one frame from ``ply`` at ``size`` (H, W); report time and memory peaks."""
     import tracemalloc
@@ -42,7 +49,7 @@ def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: st
     from pointweave.ply import load_ply
 
     points, info = load_ply(ply)
-    model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=checkpoint is None))
+    model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=_untrained(checkpoint)))
     H, W = size
     K = torch.from_numpy(fit_intrinsics(points.cameras.K[0, 0].double().numpy(), points.cameras.height,
                                         points.cameras.width, H, W)).unsqueeze(0)
@@ -70,7 +77,7 @@ def model_only_render(ply: str, size: tuple[int, int], repeats: int, checkpoint:
     from pointweave.ply import load_ply
 
     points, info = load_ply(ply)
-    model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=checkpoint is None))
+    model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=_untrained(checkpoint)))
     H, W = size
     K = torch.from_numpy(fit_intrinsics(points.cameras.K[0, 1].double().numpy(), points.cameras.height,
                                         points.cameras.width, H, W)).float().view(1, 1, 3, 3)
@@ -112,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     size = parse_size(args.size)
     cfg = FlythroughConfig(frames=args.frames, size=size, checkpoint=args.checkpoint,
-                           untrained=args.checkpoint is None, ply=str(out / "temple_points.ply"),
+                           untrained=_untrained(args.checkpoint), ply=str(out / "temple_points.ply"),
                            scene_dir=str(out / "temple_scene"), reingest=True, overwrite=True, progress=True)
     summary = run_flythrough(TEMPLE, out / "temple.mp4", cfg)
     ply = str(out / "temple_points.ply")
