@@ -11,8 +11,11 @@ depth of the SfM points each view observes (track points, so occluded points are
   the Umeyama similarity that aligns the SfM camera centres to the true ones.
 
 Reports the median relative error |d_pred - d_sfm| / d_sfm and the share of points within 5 % and
-10 %, next to a trivial reference (every pixel at the view's median SfM depth), so the numbers say
-what the backbone adds. Writes ``depth_quality.json`` and ``depth_<pair>.png`` (image | predicted
+10 %, next to a trivial reference (every pixel at the view's median SfM depth), and the median
+absolute error over the median absolute deviation of the SfM depths ("err/relief": below 1 the
+prediction resolves the object's relief better than a flat plane would), so the numbers say what
+the backbone adds: the temple is small against its distance, so relative errors alone flatter.
+Writes ``depth_quality.json`` and ``depth_<pair>.png`` (image | predicted
 depth | relative error at the SfM points), prints a table.
 
     .venv/bin/python scripts/depth_quality.py -o out/depth_quality [--pairs 6] [--size 256]
@@ -75,8 +78,12 @@ def compare(depth: np.ndarray, K: np.ndarray, w2c: np.ndarray, points: np.ndarra
     pred = depth[v, u]
     rel = np.abs(pred - z) / z
     ref = np.abs(np.median(z) - z) / z
+    # error against the scene's own depth relief: < 1 means the prediction beats a flat plane
+    spread = float(np.median(np.abs(z - np.median(z))))
     return {"points": int(len(z)), "median_rel": float(np.median(rel)), "within_5pct": float(np.mean(rel < 0.05)),
             "within_10pct": float(np.mean(rel < 0.10)), "median_plane_rel": float(np.median(ref)),
+            "error_over_relief": float(np.median(np.abs(pred - z)) / max(spread, 1e-12)),
+            "median_ratio": float(np.median(pred / z)),  # a global bias (wrong scale) shows here
             "_uv": np.stack([u, v], 1), "_rel": rel}
 
 
@@ -140,7 +147,8 @@ def main() -> None:
     summary = {}
     for label, rows in results.items():
         summary[label] = {k: float(np.median([r[k] for r in rows])) for k in
-                          ("median_rel", "within_5pct", "within_10pct", "median_plane_rel")}
+                          ("median_rel", "within_5pct", "within_10pct", "median_plane_rel", "error_over_relief",
+                           "median_ratio")}
         summary[label]["views"] = len(rows)
         summary[label]["points"] = int(sum(r["points"] for r in rows))
     payload = {"checkpoint": info.checkpoint, "trained": info.trained, "size": size, "summary": summary,
@@ -148,10 +156,11 @@ def main() -> None:
     with atomic_file(out / "depth_quality.json", overwrite=True) as tmp:
         tmp.write_text(json.dumps(payload, indent=1))
     print(json.dumps(summary, indent=1))
-    print(f"\n{'cameras':<12} {'views':>5} {'points':>7} {'median rel':>10} {'<5%':>6} {'<10%':>6} {'plane ref':>9}")
+    print(f"\n{'cameras':<12} {'views':>5} {'points':>7} {'median rel':>10} {'<5%':>6} {'<10%':>6} {'plane ref':>9} "
+          f"{'err/relief':>10}")
     for label, s in summary.items():
         print(f"{label:<12} {s['views']:>5} {s['points']:>7} {s['median_rel']:>10.3f} {s['within_5pct']:>6.2f} "
-              f"{s['within_10pct']:>6.2f} {s['median_plane_rel']:>9.3f}")
+              f"{s['within_10pct']:>6.2f} {s['median_plane_rel']:>9.3f} {s['error_over_relief']:>10.2f}")
 
 
 if __name__ == "__main__":
