@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # Every figure of the closing notes, from the shipped weights (or CHECKPOINT=path), into out/numbers/.
 #
-#   scripts/measure_all.sh accuracy   # #5/#9/#7 quality: procedural held-out, real sets, adaptation, depth, sweeps
-#   scripts/measure_all.sh timing     # #4/#6/#7 speed: model bench, fly-through split + 1080p memory, bench, extremes
-#   scripts/measure_all.sh all        # both (about an hour on 2 CPU cores)
+#   scripts/measure_all.sh all                    # everything, one after the other (~1 h on 2 CPU cores)
+#   scripts/measure_all.sh eval_real adapt_curve  # named steps (list below)
+#   scripts/measure_all.sh lane1 & scripts/measure_all.sh lane2   # two balanced halves side by side
 #
+# Steps: eval_real procedural procedural_consistent adapt_curve adapt_params depth_quality consistency budget
+#        bench_model bench bench_flythrough extremes
 # Each step is one process with one torch thread (OMP_NUM_THREADS=1), so two lanes can run side by
 # side on a 2-core machine without inflating each other much; timings that matter are taken with
-# process CPU time (bench_model --clock cpu) or are ratios measured in one run.
+# process CPU time (--clock cpu) or are ratios measured within one run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -17,47 +19,79 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-
 ck=()
 [[ -n "${CHECKPOINT:-}" ]] && ck=(--checkpoint "$CHECKPOINT")
 mkdir -p "$OUT"
-lane=${1:-all}
+FAILED=0
 
-step() {  # step NAME CMD...: run, keep the log, say how long it took
+run() {  # run NAME CMD...: run, keep the log, say how long it took
   local name=$1; shift
-  local t0=$(date +%s)
+  local t0
+  t0=$(date +%s)
   echo "== $name: $*"
-  "$@" > "$OUT/$name.log" 2>&1 || { echo "!! $name failed (see $OUT/$name.log)"; return 1; }
+  # a failed step is reported and the others still run; the script exits 1 at the end
+  "$@" > "$OUT/$name.log" 2>&1 || { echo "!! $name failed (see $OUT/$name.log)"; FAILED=1; return 0; }
   echo "   done in $(( $(date +%s) - t0 )) s -> $OUT/$name.log"
 }
 
-accuracy() {
-  for size in 128 256; do
-    for photo in realistic consistent; do
-      step "procedural_${size}_${photo}" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" \
-        --num 50 --photometric "$photo" --json "$OUT/procedural_${size}_${photo}.json"
-    done
-  done
-  step eval_real "$PY" -m pipelines.cli eval "$DATA/middlebury_templeRing" "$DATA/middlebury_templeSparseRing" \
+eval_real() {  # #5/#7/#9: the paper's protocol on four real sets, with the baselines, in one run
+  run eval_real "$PY" -m pipelines.cli eval "$DATA/middlebury_templeRing" "$DATA/middlebury_templeSparseRing" \
     "$DATA/fox" "$DATA/llff_fern" -o "$OUT/eval_real" --size 256x256 --max-entries 10 --overwrite "${ck[@]}"
-  step depth_quality "$PY" scripts/depth_quality.py -o "$OUT/depth_quality" "${ck[@]}"
-  step adapt_params "$PY" scripts/adapt_curve.py --sets "$DATA/middlebury_templeRing" --params all renderer decoder \
-    --checkpoints 0 60 -o "$OUT/adapt_params" "${ck[@]}"
-  step adapt_curve "$PY" scripts/adapt_curve.py --sets "$DATA/middlebury_templeRing" "$DATA/fox" \
+}
+procedural() {  # #5: 50 held-out procedural scenes (seeds never trained on), as the generator makes them
+  for size in 128 256; do
+    run "procedural_${size}" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" --num 50 \
+      --json "$OUT/procedural_${size}.json"
+  done
+}
+procedural_consistent() {  # the same scenes with one exposure per capture (targets' brightness predictable)
+  for size in 128 256; do
+    run "procedural_${size}_consistent" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" \
+      --num 50 --photometric consistent --json "$OUT/procedural_${size}_consistent.json"
+  done
+}
+adapt_curve() {  # #9: held-out PSNR after 0/15/60/240 s of adaptation
+  run adapt_curve "$PY" scripts/adapt_curve.py --sets "$DATA/middlebury_templeRing" "$DATA/fox" \
     --checkpoints 0 15 60 240 -o "$OUT/adapt_curve" "${ck[@]}"
-  step consistency "$PY" scripts/consistency_sweep.py --sets "$DATA/middlebury_templeRing" "$DATA/fox" \
+}
+adapt_params() {  # #9: which parameters to adapt, by measurement
+  run adapt_params "$PY" scripts/adapt_curve.py --sets "$DATA/middlebury_templeRing" \
+    --params all renderer decoder --checkpoints 0 60 -o "$OUT/adapt_params" "${ck[@]}"
+}
+depth_quality() {  # #9: predicted temple depth vs SfM points
+  run depth_quality "$PY" scripts/depth_quality.py -o "$OUT/depth_quality" "${ck[@]}"
+}
+consistency() {  # #7: roll / FOV / anisotropy / world-scale sweeps
+  run consistency "$PY" scripts/consistency_sweep.py --sets "$DATA/middlebury_templeRing" "$DATA/fox" \
     "$DATA/llff_fern" --size 256 --triplets 2 -o "$OUT/consistency" "${ck[@]}"
-  step budget "$PY" scripts/bench_budget.py --clock cpu --cache "$OUT/.pointweave_scenes" -o "$OUT/budget.json" "${ck[@]}"
 }
-
-timing() {
-  step bench_model "$PY" scripts/bench_model.py --presets cpu paper --k 5 20 --size 256 --repeats 3 --threads 1 \
+budget() {  # #7: adaptive point budget, points kept and PSNR change per scene
+  run budget "$PY" scripts/bench_budget.py --clock cpu --cache "$OUT/.pointweave_scenes" -o "$OUT/budget.json" \
+    "${ck[@]}"
+}
+bench_model() {  # #4: encode/render per 256² frame, stage shares, both presets
+  run bench_model "$PY" scripts/bench_model.py --presets cpu paper --k 5 20 --size 256 --repeats 3 --threads 1 \
     --clock cpu
-  step bench_flythrough "$PY" scripts/bench_flythrough.py --frames 120 --size 256x256 "${ck[@]}"
-  step bench "$PY" -m pipelines.cli bench "$DATA/middlebury_templeRing" "$DATA/fox" "$DATA/llff_fern" -o "$OUT/bench" \
-    --sizes 128 256 --clock cpu --budget-ms 500 --overwrite "${ck[@]}"
-  step extremes "$PY" scripts/extremes_sweep.py -o "$OUT/extremes" "${ck[@]}"
+}
+bench() {  # #7: the speed/accuracy grid, Pareto plot, --budget-ms
+  run bench "$PY" -m pipelines.cli bench "$DATA/middlebury_templeRing" "$DATA/fox" "$DATA/llff_fern" \
+    -o "$OUT/bench" --sizes 128 256 --clock cpu --budget-ms 500 --overwrite "${ck[@]}"
+}
+bench_flythrough() {  # #6: 120-frame temple fly-through time split, 1080p frame memory
+  run bench_flythrough "$PY" scripts/bench_flythrough.py --frames 120 --size 256x256 --out "$OUT/flythrough" \
+    "${ck[@]}"
+}
+extremes() {  # #7: NaN/inf count and PSNR across scale, FOV, anisotropy, roll, size, bf16
+  run extremes "$PY" scripts/extremes_sweep.py -o "$OUT/extremes" "${ck[@]}"
 }
 
-case $lane in
-  accuracy) accuracy ;;
-  timing) timing ;;
-  all) accuracy; timing ;;
-  *) echo "usage: $0 accuracy|timing|all" >&2; exit 2 ;;
-esac
+lane1() { eval_real; procedural; adapt_curve; depth_quality; adapt_params; }
+lane2() { bench_model; consistency; procedural_consistent; budget; bench; extremes; bench_flythrough; }
+
+[[ $# -gt 0 ]] || { sed -n '2,12p' "$0"; exit 2; }
+for name in "$@"; do
+  case $name in
+    all) lane1; lane2 ;;
+    lane1|lane2|eval_real|procedural|procedural_consistent|adapt_curve|adapt_params|depth_quality|consistency|budget|\
+    bench_model|bench|bench_flythrough|extremes) "$name" ;;
+    *) echo "unknown step $name" >&2; exit 2 ;;
+  esac
+done
+exit $FAILED
