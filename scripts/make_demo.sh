@@ -5,9 +5,8 @@
 #   scripts/make_demo.sh                  # writes examples/demo_photos/ and out/demo*
 #   OUT=elsewhere FRAMES=120 SIZE=256x192 scripts/make_demo.sh   (the defaults keep it under 10 min on 2 CPU cores)
 #
-# Until trained weights ship in pointweave/weights/cpu.pt (or CHECKPOINT=path is given) the
-# model runs with seeded random weights (--untrained): the video then shows that every stage
-# runs, not what a trained PointWeave renders.
+# The shipped weights (pointweave/weights/cpu.pt) render it, or CHECKPOINT=path; only when neither
+# exists does the model run with seeded random weights (--untrained), and the script says so.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}

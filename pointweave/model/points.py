@@ -67,7 +67,8 @@ def lift_points(depth_points: Tensor, cameras: Cameras, stride: int) -> tuple[Te
 class PointSet:
     """The scene as PointWeave renders it; produced once per scene by ``PointWeave.encode``.
 
-    Attributes (M = V·(H/4)·(W/4) points):
+    Attributes (M = V·(H/4)·(W/4) points as lifted; fewer after an adaptive point budget,
+    :mod:`pointweave.model.budget`):
         positions: ``(B, M, 3)`` p_j, in the normalized frame of the context cameras.
         base: ``(B, M, C)`` b_j.
         mats: ``(B, M, C, R)`` A_j.
