@@ -36,6 +36,7 @@ import torch  # noqa: E402
 from pipelines.adapt import PARAM_GROUPS, AdaptConfig, adapt  # noqa: E402
 from pipelines.baselines import forward_splat, nearest_view  # noqa: E402
 from pipelines.commands._scenes import scene_for  # noqa: E402
+from pipelines.evaluate import _error_map  # noqa: E402  (the grids of `pointweave eval`)
 from pipelines.metrics import psnr, ssim  # noqa: E402
 from pipelines.plots import line_plot  # noqa: E402
 from pointweave.atomic import atomic_file  # noqa: E402
@@ -58,24 +59,18 @@ def held_out_triplets(n_views: int, count: int) -> list[tuple[int, int, int]]:
     return [(t - 1, t, t + 1) for t in targets]
 
 
-def _error_map(render: np.ndarray, target: np.ndarray) -> np.ndarray:
-    err = np.clip(np.abs(render - target).mean(-1, keepdims=True) * 4.0, 0, 1)
-    return np.repeat(err, 3, axis=-1)
-
-
 @torch.no_grad()
-def score(model, scene: Scene, triplets, size, baselines: bool, grid_path: Path | None) -> dict:
-    """Mean PSNR/SSIM over the held-out triplets, for the model (and the baselines)."""
+def score(model, scene: Scene, triplets, size, grid_path: Path | None) -> dict:
+    """Mean PSNR/SSIM over the held-out triplets, for the model and the baselines (splat uses the model's depth)."""
     model.eval()
     per: dict[str, dict[str, list[float]]] = {}
     for n, (a, t, b) in enumerate(triplets):
         ctx, tgt, _ = prepare_views(scene, [a, b], [t], size=size)
         gt = tgt.images[0]
         points = model.encode(ctx)
-        renders = {"model": model.render(points, tgt.cameras).image[0].clamp(0, 1)}
-        if baselines:
-            renders["nearest"] = nearest_view(ctx.cameras, ctx.images, tgt.cameras)[0][0]
-            renders["splat"] = forward_splat(ctx.cameras, ctx.images, points.depths, tgt.cameras)[0][0]
+        renders = {"model": model.render(points, tgt.cameras).image[0].clamp(0, 1),
+                   "nearest": nearest_view(ctx.cameras, ctx.images, tgt.cameras)[0][0],
+                   "splat": forward_splat(ctx.cameras, ctx.images, points.depths, tgt.cameras)[0][0]}
         for method, image in renders.items():
             entry = per.setdefault(method, {"psnr": [], "ssim": []})
             entry["psnr"].append(float(psnr(image, gt).mean()))
@@ -97,7 +92,6 @@ def run_curve(path: Path, params: str, args, out: Path) -> list[dict]:
     model, info = load_model(checkpoint=args.checkpoint)
     checkpoints = sorted(args.checkpoints)
     rows: list[dict] = []
-    baseline: dict = {}
     calls = [0]  # adapt() calls back once before every step, so steps done = calls - 1
 
     def record(m, spent: float, force: bool = False) -> None:
@@ -105,15 +99,12 @@ def run_curve(path: Path, params: str, args, out: Path) -> list[dict]:
         while checkpoints and (spent >= checkpoints[0] or force):
             mark = checkpoints.pop(0)
             grid = out / "grids" / f"{path.name}_{params}_{mark:g}s.png"
-            result = score(m, scene, triplets, size, baselines=True, grid_path=grid)  # splat uses the adapted depth
-            if not baseline:
-                baseline.update({k: v for k, v in result.items() if k != "model"})
+            result = score(m, scene, triplets, size, grid_path=grid)
             rows.append({"set": path.name, "params": params, "seconds": mark, "spent": spent,
                          "steps": max(0, calls[0] - 1),
                          "model_psnr": result["model"]["psnr"], "model_ssim": result["model"]["ssim"],
-                         "nearest_psnr": baseline["nearest"]["psnr"], "nearest_ssim": baseline["nearest"]["ssim"],
-                         "splat_psnr": result.get("splat", baseline["splat"])["psnr"],
-                         "splat_ssim": result.get("splat", baseline["splat"])["ssim"],
+                         "nearest_psnr": result["nearest"]["psnr"], "nearest_ssim": result["nearest"]["ssim"],
+                         "splat_psnr": result["splat"]["psnr"], "splat_ssim": result["splat"]["ssim"],
                          "held_out": [scene.views[t].name for t in holdout]})
             print(f"  {path.name} [{params}] {mark:>5g} s: model {rows[-1]['model_psnr']:.2f} dB "
                   f"(nearest {rows[-1]['nearest_psnr']:.2f}, splat {rows[-1]['splat_psnr']:.2f})", flush=True)

@@ -34,6 +34,8 @@ keep theirs).
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import Tensor
 
@@ -58,9 +60,7 @@ def budget_setting(name: str) -> PointBudget:
 
     if name not in BUDGET_SETTINGS:
         raise PointWeaveError(f"unknown point budget {name!r}; valid: {', '.join(BUDGET_SETTINGS)}")
-    b = BUDGET_SETTINGS[name]
-    return PointBudget(mode=b.mode, merge_tolerance=b.merge_tolerance, min_confidence=b.min_confidence,
-                       grid_step=b.grid_step, in_training=b.in_training)
+    return dataclasses.replace(BUDGET_SETTINGS[name])
 
 
 def _cells(uv: Tensor, stride: int) -> tuple[Tensor, Tensor]:
