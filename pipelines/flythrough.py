@@ -93,6 +93,8 @@ class FlythroughConfig:
         trajectory: ``auto``/``interpolate``/``orbit``/``spiral`` or a ``camera_path.json`` /
             ``cameras.json`` file in the input world.
         preset, checkpoint, untrained, device: the model (see :func:`pointweave.pretrained.load_model`).
+        point_budget: a named point budget (:data:`pointweave.model.budget.BUDGET_SETTINGS`) applied at
+            encode time instead of the preset's default; None keeps the preset's.
         contact_frames: frames on the contact sheet.
         crf: x264 quality (lower is better).
         ply: also export the encoded points to this PLY (see :mod:`pointweave.ply`).
@@ -116,6 +118,7 @@ class FlythroughConfig:
     checkpoint: str | None = None
     untrained: bool = False
     device: str = "cpu"
+    point_budget: str | None = None
     contact_frames: int = 8
     crf: int = 18
     ply: str | None = None
@@ -468,6 +471,10 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
                              seed=cfg.seed)
+    if cfg.point_budget is not None:
+        from pointweave.model.budget import budget_setting
+
+        model.cfg.point_budget = budget_setting(cfg.point_budget)  # raises naming the valid ones
     stages["load_model"] = time.perf_counter() - t0
     if cfg.adapt_seconds > 0:
         # the accuracy end of the dial: fine-tune on this scene's own photos first

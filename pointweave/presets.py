@@ -114,7 +114,11 @@ class PointBudget:
     little use. The budget drops, in this order:
 
     * ``grid_step``: all but every ``grid_step``-th point per axis of each view's lifting grid
-      (1 keeps all; 2 is the "stride 8" setting: M / 4).
+      (1 keeps all; 2 is the "stride 8" setting: M / 4). With ``detail_depth`` and/or
+      ``detail_color`` set, the thinning is adaptive: a block of ``grid_step`` × ``grid_step``
+      cells whose log-depth range (in its own view) exceeds ``detail_depth``, or whose cell-colour
+      range (max over RGB of max − min of the cells' mean colours) exceeds ``detail_color``,
+      keeps all of its points; only flat, uniform blocks are thinned.
     * confidence (modes ``"confidence"`` and ``"merge+confidence"``): points whose confidence,
       the cost volume's largest match probability, is below ``min_confidence`` (with D
       candidates it lies in [1/D, 1]).
@@ -128,6 +132,9 @@ class PointBudget:
         merge_tolerance: relative depth agreement for the merge test (log-depth difference).
         min_confidence: confidence threshold of the confidence test.
         grid_step: keep every ``grid_step``-th lifting-grid point per axis (1 = all).
+        detail_depth: log-depth range above which a block keeps every point (None: not tested).
+        detail_color: colour range (in [0, 1] units) above which a block keeps every point
+            (None: not tested).
         in_training: apply the budget in training mode too (default off: the shipped weights were
             trained on the full point set, and the budget is an inference-time saving).
     """
@@ -136,6 +143,8 @@ class PointBudget:
     merge_tolerance: float = 0.05
     min_confidence: float = 0.1
     grid_step: int = 1
+    detail_depth: float | None = None
+    detail_color: float | None = None
     in_training: bool = False
 
     def __post_init__(self) -> None:
@@ -147,6 +156,15 @@ class PointBudget:
         if not self.merge_tolerance >= 0 or not 0 <= self.min_confidence <= 1:
             raise PointWeaveError("point budget needs merge_tolerance >= 0 and min_confidence in [0, 1], got "
                                   f"{self.merge_tolerance} and {self.min_confidence}")
+        for name in ("detail_depth", "detail_color"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise PointWeaveError(f"point budget {name} must be >= 0 or None, got {value}")
+
+    @property
+    def adaptive(self) -> bool:
+        """True when ``grid_step`` thinning spares blocks with depth or colour detail."""
+        return self.grid_step > 1 and (self.detail_depth is not None or self.detail_color is not None)
 
     @property
     def merges(self) -> bool:

@@ -12,8 +12,9 @@ busy machine: run with one thread).
 A variant is ``MODE`` or ``MODE:key=value,...`` with the fields of
 :class:`pointweave.presets.PointBudget`, e.g. ``off:grid_step=2`` (the stride-8 budget),
 ``merge:merge_tolerance=0.05``, ``merge+confidence:merge_tolerance=0.05,min_confidence=0.15``,
-optionally followed by ``@K`` to render it with another K (``off@10``: every point, K = 10). The
-reference is always every point at the preset's K.
+optionally followed by ``@K`` to render it with another K (``off@10``: every point, K = 10) and
+``@K:KMIN`` for adaptive K per pixel (``render(k_min=KMIN)``; ``adaptive@20:5``). The reference is
+always every point at the preset's K.
 
     OMP_NUM_THREADS=1 python scripts/bench_budget.py --clock cpu -o out/bench_budget.json
 """
@@ -35,7 +36,7 @@ from pipelines.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E
 from pipelines.commands._scenes import scene_for  # noqa: E402
 from pipelines.metrics import psnr, ssim  # noqa: E402
 from pointweave.atomic import atomic_file  # noqa: E402
-from pointweave.model.budget import apply_budget  # noqa: E402
+from pointweave.model.budget import BUDGET_SETTINGS, apply_budget, budget_setting  # noqa: E402
 from pointweave.presets import PointBudget  # noqa: E402
 from pointweave.pretrained import load_model  # noqa: E402
 from pointweave.views import prepare_views  # noqa: E402
@@ -50,9 +51,13 @@ VARIANTS = [
 ]
 
 
-def parse_variant(text: str) -> tuple[PointBudget, int | None]:
-    """``MODE[:key=value,...][@K]`` -> the budget and the render K (None: the preset's)."""
+def parse_variant(text: str) -> tuple[PointBudget, int | None, int | None]:
+    """``MODE[:key=value,...][@K[:KMIN]]`` or ``NAME[@...]`` (a named budget) -> the budget, the render K
+    (None: the preset's) and the adaptive-K minimum (None: fixed K)."""
     text, _, k = text.partition("@")
+    k, _, kmin = k.partition(":")
+    if text in BUDGET_SETTINGS:
+        return budget_setting(text), int(k) if k else None, int(kmin) if kmin else None
     mode, _, rest = text.partition(":")
     kw = {}
     types = {f.name: f.type for f in fields(PointBudget)}
@@ -61,16 +66,17 @@ def parse_variant(text: str) -> tuple[PointBudget, int | None]:
         if key not in types or key == "mode":
             raise SystemExit(f"bad variant {text!r}: unknown field {key!r}")
         kw[key] = int(value) if key == "grid_step" else (value == "true" if key == "in_training" else float(value))
-    return PointBudget(mode=mode, **kw), int(k) if k else None
+    return PointBudget(mode=mode, **kw), int(k) if k else None, int(kmin) if kmin else None
 
 
 @torch.inference_mode()
-def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget, int | None]]], args) -> dict:
+def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget, int | None, int | None]]],
+            args) -> dict:
     clock = CLOCKS[args.clock]
     device = torch.device("cpu")
     scene = scene_for(scene_path, Path(args.cache))
     per_variant: dict[str, dict] = {name: {"points": [], "full": [], "psnr": [], "ssim": [], "render_ms": None}
-                                    for name, _ in [("full", (None, None)), *variants]}
+                                    for name, _ in [("full", (None, None, None)), *variants]}
     for e, (key, entry) in enumerate(_entries(scene, 2, args.triplets)):
         ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(args.size, args.size))
         gt = tgt.images[0]
@@ -78,15 +84,15 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
             full = model.encode(ctx)
         if e == 0:
             model.render(full, tgt.cameras)  # warm-up
-        for name, (budget, k) in [("full", (None, None)), *variants]:
+        for name, (budget, k, kmin) in [("full", (None, None, None)), *variants]:
             pts = full if budget is None else apply_budget(full, budget, stride=model.cfg.stride)
-            if e == 0 and k is not None:
-                model.render(pts, tgt.cameras, K=k)  # warm-up for this K
-            out, t = _timed(lambda p=pts, c=tgt.cameras, k=k: model.render(p, c, K=k), clock, device)
+            run = lambda p=pts, c=tgt.cameras, k=k, kmin=kmin: model.render(p, c, K=k, k_min=kmin)  # noqa: E731
+            if e == 0 and (k is not None or kmin is not None):
+                run()  # warm-up for this K
+            out, t = _timed(run, clock, device)
             times = [t]
             if e == 0:
-                times += [_timed(lambda p=pts, c=tgt.cameras, k=k: model.render(p, c, K=k), clock, device)[1]
-                          for _ in range(args.repeats - 1)]
+                times += [_timed(run, clock, device)[1] for _ in range(args.repeats - 1)]
                 per_variant[name]["render_ms"] = 1e3 * statistics.median(times)
             image = out.image[0].clamp(0, 1).float()
             rec = per_variant[name]
@@ -94,6 +100,7 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
             rec["full"].append(full.num_points)
             rec["psnr"].append(float(psnr(image, gt).mean()))
             rec["ssim"].append(float(ssim(image, gt).mean()))
+            rec.setdefault("mean_k", []).append(float(out.count.float().mean()))
         print(f"  {scene_path.name} triplet {key} done", file=sys.stderr, flush=True)
     base = per_variant["full"]
     out = {}
@@ -107,7 +114,7 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
             "d_ssim": statistics.mean(rec["ssim"][i] - base["ssim"][i] for i in range(n)),
             "d_psnr_worst": min(rec["psnr"][i] - base["psnr"][i] for i in range(n)),
             "render_ms": rec["render_ms"], "render_ratio": rec["render_ms"] / base["render_ms"],
-            "triplets": n,
+            "mean_k": statistics.mean(rec["mean_k"]), "triplets": n,
         }
     return out
 
@@ -132,15 +139,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.size}x{args.size}, {args.triplets} triplets per scene, K={model.cfg.knn_k}, {info.checkpoint}, "
           f"{torch.get_num_threads()} thread(s), {args.clock} clock")
     print(f"{'scene':<22} {'variant':<58} {'kept':>5} {'PSNR':>6} {'dPSNR':>6} {'worst':>6} {'dSSIM':>7} "
-          f"{'rend ms':>8} {'ratio':>5}")
+          f"{'mean K':>6} {'rend ms':>8} {'ratio':>5}")
     for scene, res in results.items():
         for name, r in res.items():
             print(f"{scene:<22} {name:<58} {r['points_kept']:>5.2f} {r['psnr']:>6.2f} {r['d_psnr']:>+6.2f} "
-                  f"{r['d_psnr_worst']:>+6.2f} {r['d_ssim']:>+7.4f} {r['render_ms']:>8.0f} {r['render_ratio']:>5.2f}")
+                  f"{r['d_psnr_worst']:>+6.2f} {r['d_ssim']:>+7.4f} {r['mean_k']:>6.1f} {r['render_ms']:>8.0f} "
+                  f"{r['render_ratio']:>5.2f}")
     if args.out:
         payload = {"size": args.size, "triplets": args.triplets, "clock": args.clock, "checkpoint": info.checkpoint,
                    "threads": torch.get_num_threads(),
-                   "variants": {v: {**asdict(b), "K": k or model.cfg.knn_k} for v, (b, k) in variants},
+                   "variants": {v: {**asdict(b), "K": k or model.cfg.knn_k, "k_min": kmin}
+                                for v, (b, k, kmin) in variants},
                    "results": results}
         with atomic_file(args.out, overwrite=True) as tmp:
             tmp.write_text(json.dumps(payload, indent=1))

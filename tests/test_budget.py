@@ -131,6 +131,37 @@ def test_stride8_keeps_every_other_point_per_axis():
     assert bool(keep[:, ::2, ::2].all()) and int(keep.sum()) == 32
 
 
+def test_adaptive_stride_keeps_full_density_exactly_in_blocks_with_depth_detail():
+    cams = _cameras([0.0, 0.5])
+    depths = torch.full((1, 2, 8, 8), 2.0)
+    depths[0, 0, 3, 5] = 2.0 * math.exp(0.05)  # a bump in one cell of block (1, 2) of view 0
+    depths[0, 1, 5, 1] = 2.0 * math.exp(-0.05)  # one cell of block (2, 0) of view 1
+    pts = _point_set(cams, depths)
+    budget = PointBudget(grid_step=2, detail_depth=0.03)
+    keep = keep_mask(pts, budget)[0].view(2, 4, 2, 4, 2)  # (view, block row, row in block, block col, col)
+    detailed = torch.zeros(2, 4, 4, dtype=torch.bool)
+    detailed[0, 1, 2] = detailed[1, 2, 0] = True
+    assert bool(keep[:, :, 0, :, 0].all())  # every block keeps its anchor
+    others = keep.permute(0, 1, 3, 2, 4).reshape(2, 4, 4, 4)[..., 1:]  # the three non-anchor cells per block
+    assert torch.equal(others.all(-1), detailed) and torch.equal(others.any(-1), detailed)
+    assert apply_budget(pts, budget).num_points == 32 + 2 * 3
+    # a threshold above the bump is plain stride 8; the bump is 0.05 in log depth
+    above = keep_mask(pts, PointBudget(grid_step=2, detail_depth=0.06))
+    assert torch.equal(above, keep_mask(pts, budget_setting("stride8")))
+
+
+def test_adaptive_stride_tests_colour_detail():
+    cams = _cameras([0.0, 0.5])
+    pts = _point_set(cams, torch.full((1, 2, 8, 8), 2.0))
+    pts.colors.fill_(0.5)
+    cells = pts.colors[0].view(2, 8, 8, 3)
+    cells[1, 6, 7, 2] = 0.7  # block (3, 3) of view 1, blue channel only
+    keep = keep_mask(pts, PointBudget(grid_step=2, detail_color=0.1))[0].view(2, 8, 8)
+    assert bool(keep[1, 6:8, 6:8].all()) and int(keep.sum()) == 32 + 3
+    assert int(keep_mask(pts, PointBudget(grid_step=2, detail_color=0.25)).sum()) == 32
+    assert int(keep_mask(pts, budget_setting("adaptive")).sum()) == 32 + 3  # the named budget tests colour too
+
+
 def test_off_is_the_identity_and_thresholds_never_empty_a_set():
     cams = _cameras([0.0, 0.5])
     pts = _point_set(cams, torch.full((1, 2, 8, 8), 2.0), confidence=torch.rand(1, 128) * 0.5)
@@ -148,6 +179,11 @@ def test_budget_values_are_checked():
         PointBudget(mode="prune")
     with pytest.raises(PointWeaveError, match="grid_step"):
         PointBudget(grid_step=0)
+    with pytest.raises(PointWeaveError, match="detail_depth"):
+        PointBudget(grid_step=2, detail_depth=-1.0)
+    with pytest.raises(PointWeaveError, match="detail_color"):
+        PointBudget(grid_step=2, detail_color=float("nan"))
+    assert not PointBudget(detail_depth=0.1).adaptive  # needs grid_step > 1
     with pytest.raises(PointWeaveError, match="unknown point budget"):
         budget_setting("stride16")
 
@@ -282,7 +318,9 @@ def random_scenes(draw):
     conf = torch.rand(1, V * 64, generator=gen)
     budget = PointBudget(mode=draw(st.sampled_from(["off", "merge", "confidence", "merge+confidence"])),
                          merge_tolerance=draw(st.floats(0.0, 0.3)), min_confidence=draw(st.floats(0.0, 1.0)),
-                         grid_step=draw(st.sampled_from([1, 1, 2])))
+                         grid_step=draw(st.sampled_from([1, 1, 2])),
+                         detail_depth=draw(st.sampled_from([None, 0.0, 0.02, 0.1])),
+                         detail_color=draw(st.sampled_from([None, 0.3, 0.9])))
     return _point_set(cams, depths, confidence=conf, seed=seed), budget
 
 
@@ -310,10 +348,15 @@ def test_properties_of_the_budget(scene):
     M = pts.num_points
     assert 1 <= out.num_points <= M
     assert torch.equal(out.positions[0], pts.positions[0][keep]) or out.num_points == M
-    # applying it again changes nothing
-    assert apply_budget(out, budget).num_points == out.num_points
+    # applying it again changes nothing (the adaptive thinning: only without the other tests, whose drops
+    # can remove the point that carried a block's detail)
+    if not budget.adaptive or budget.mode == "off":
+        assert apply_budget(out, budget).num_points == out.num_points
     conf_ok = pts.confidence[0] >= budget.min_confidence if budget.thresholds else torch.ones(M, dtype=torch.bool)
-    grid_ok = keep_mask(pts, PointBudget(grid_step=budget.grid_step))[0]
+    grid_ok = keep_mask(pts, PointBudget(grid_step=budget.grid_step, detail_depth=budget.detail_depth,
+                                         detail_color=budget.detail_color))[0]
+    # the adaptive thinning keeps a superset of plain stride 8 and a subset of everything
+    assert bool((keep_mask(pts, PointBudget(grid_step=budget.grid_step))[0] <= grid_ok).all())
     if int((conf_ok & grid_ok).sum()) == 0:
         return  # the one-point fallback
     # nothing that passes the thresholds is dropped except as a duplicate, and the first view has none

@@ -317,3 +317,23 @@ def test_export_ply_command(scene_dir, tmp_path):
     assert info.frame == "normalized" and len(info.source_images) == 3 and info.context_indices
     assert all(Path(p).is_file() for p in info.source_images)
     assert info.extra["model"]["trained"] is False and info.extra["encode_size"] == [24, 32]
+
+
+def test_export_ply_point_budget_flag(scene_dir, tmp_path, capsys):
+    from pointweave.model.budget import apply_budget, budget_setting
+    from pointweave.ply import load_ply
+
+    common = [str(scene_dir), "--untrained", "--context", "3", "--encode-size", "32x24", "--quiet"]
+    full = 3 * (24 // 4) * (32 // 4)
+    assert main(["export-ply", *common, "-o", str(tmp_path / "s8.ply"), "--point-budget", "stride8"]) == 0
+    assert load_ply(tmp_path / "s8.ply")[0].num_points == full // 4
+    assert main(["export-ply", *common, "-o", str(tmp_path / "ad.ply"), "--point-budget", "adaptive"]) == 0
+    assert main(["export-ply", *common, "-o", str(tmp_path / "all.ply")]) == 0
+    every = load_ply(tmp_path / "all.ply")[0]
+    assert every.num_points == full  # the cpu preset's default keeps every point
+    adaptive = load_ply(tmp_path / "ad.ply")[0]
+    expected = apply_budget(every, budget_setting("adaptive"))
+    assert adaptive.num_points == expected.num_points and torch.equal(adaptive.positions, expected.positions)
+    with pytest.raises(SystemExit):
+        main(["export-ply", *common, "-o", str(tmp_path / "x.ply"), "--point-budget", "stride16"])
+    assert "stride16" in capsys.readouterr().err and not (tmp_path / "x.ply").exists()

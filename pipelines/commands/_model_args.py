@@ -21,7 +21,9 @@ def size_type(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True) -> None:
+    """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
+    train or render already-encoded points)."""
     group = parser.add_argument_group("model")
     group.add_argument("--preset", default=None, help="model preset (default: the checkpoint's, else cpu)")
     group.add_argument("--checkpoint", default=None,
@@ -30,6 +32,13 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
                        help="no trained weights yet: run with seeded random weights (plumbing check only)")
     group.add_argument("--seed", type=int, default=0, help="seed of the --untrained random weights")
     group.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    if not point_budget:
+        return
+    from pointweave.model.budget import BUDGET_SETTINGS
+
+    group.add_argument("--point-budget", default=None, choices=list(BUDGET_SETTINGS), metavar="NAME",
+                       help="points kept at encode time: " + ", ".join(BUDGET_SETTINGS)
+                       + " (default: the preset's; 'adaptive' keeps stride 4 only where the photos have detail)")
 
 
 def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,6 +77,7 @@ def config_from_args(args: argparse.Namespace):
         "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",
         "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
         "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
+        "point_budget": "point_budget",
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
     }

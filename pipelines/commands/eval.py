@@ -57,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
         raise PointWeaveError("--index describes one scene; pass exactly one input with it")
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed)
+    if args.point_budget is not None:
+        from pointweave.model.budget import budget_setting
+
+        model.cfg.point_budget = budget_setting(args.point_budget)
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     add_render_arguments(parser)
-    add_model_arguments(parser)
+    add_model_arguments(parser, point_budget=False)
 
 
 def run(args: argparse.Namespace) -> int:

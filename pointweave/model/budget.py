@@ -7,7 +7,10 @@ fields, M smaller, the kept points in their original order) according to a
 :class:`~pointweave.presets.PointBudget`:
 
 1. ``grid_step`` g > 1 keeps the points whose lifting-grid cell (i, j) has i ≡ j ≡ 0 (mod g)
-   (g = 2 is the "stride 8" budget: M / 4).
+   (g = 2 is the "stride 8" budget: M / 4). With ``detail_depth`` / ``detail_color`` set
+   (the "adaptive" budget), a g × g block of cells with depth or colour detail keeps all of its
+   points: the scene gets stride-4 points where it has structure and stride-8 points where it is
+   flat. Block statistics are taken over the points present in the input set.
 2. the confidence test drops points whose confidence (the cost volume's largest match
    probability) is below ``min_confidence``.
 3. the merge test is a screen-space test against the other views: views are visited in order;
@@ -19,7 +22,8 @@ fields, M smaller, the kept points in their original order) according to a
 
 Each point's cell is found by projecting it into its own source camera (it was lifted at the
 cell centre), so the budget also works on a point set that is already pruned, and applying
-it twice gives the same set as applying it once.
+it twice gives the same set as applying it once (for the adaptive thinning combined with the
+confidence or merge tests, only up to the blocks whose detail was carried by a dropped point).
 
 Batches: every element is pruned on its own; because a PointSet holds ``(B, M, ...)`` tensors,
 all elements then keep the same number of points, the largest kept count, and an element that
@@ -51,6 +55,9 @@ BUDGET_SETTINGS: dict[str, PointBudget] = {
     "stride8": PointBudget(mode="off", grid_step=2),
     "merge": PointBudget(mode="merge"),
     "merge+conf": PointBudget(mode="merge+confidence"),
+    # stride 8 where a 2 x 2 block of cells is flat, stride 4 where it has depth or colour detail
+    # (thresholds chosen by scripts/bench_budget.py on the real sets; see the README)
+    "adaptive": PointBudget(mode="off", grid_step=2, detail_depth=0.02, detail_color=0.08),
 }
 
 
@@ -70,12 +77,39 @@ def _cells(uv: Tensor, stride: int) -> tuple[Tensor, Tensor]:
 
 
 @torch.no_grad()
+def _detailed(ci: Tensor, cj: Tensor, logz: Tensor, colors: Tensor, h: int, w: int,
+              budget: PointBudget) -> Tensor:
+    """``(n,)`` bool: does the ``grid_step``² block of each point (cells ``ci``, ``cj``) have detail?
+
+    A block's depth range is max − min of its points' log z, its colour range the largest over RGB
+    of max − min of their cell colours ``colors`` ``(n, 3)``.
+    """
+    g = budget.grid_step
+    bw = (w + g - 1) // g
+    nb = ((h + g - 1) // g) * bw
+    block = (ci.clamp(0, h - 1) // g) * bw + cj.clamp(0, w - 1) // g
+
+    def spread(values: Tensor) -> Tensor:  # (n, c) -> (nb,) max over c of the per-block max − min
+        idx = block.unsqueeze(-1).expand_as(values)
+        hi = values.new_full((nb, values.shape[1]), -torch.inf).scatter_reduce(0, idx, values, "amax")
+        lo = values.new_full((nb, values.shape[1]), torch.inf).scatter_reduce(0, idx, values, "amin")
+        return torch.nan_to_num(hi - lo, nan=0.0, posinf=0.0, neginf=0.0).amax(-1)
+
+    detailed = torch.zeros(nb, dtype=torch.bool, device=ci.device)
+    if budget.detail_depth is not None:
+        detailed |= spread(logz.unsqueeze(-1)) > budget.detail_depth
+    if budget.detail_color is not None:
+        detailed |= spread(colors.double()) > budget.detail_color
+    return detailed[block]
+
+
 def _keep_one(positions: Tensor, confidence: Tensor, source_view: Tensor, K: Tensor, w2c: Tensor,
-              height: int, width: int, budget: PointBudget, stride: int) -> Tensor:
+              height: int, width: int, budget: PointBudget, stride: int, colors: Tensor | None = None) -> Tensor:
     """The kept-point mask ``(M,)`` bool of one batch element.
 
     Args:
-        positions: ``(M, 3)``; confidence: ``(M,)``; source_view: ``(M,)`` long.
+        positions: ``(M, 3)``; confidence: ``(M,)``; source_view: ``(M,)`` long; colors: ``(M, 3)``
+            cell colours (needed by the adaptive thinning's colour test).
         K: ``(V, 3, 3)``; w2c: ``(V, 4, 4)`` the context cameras (image size ``height`` x ``width``).
     """
     M = positions.shape[0]
@@ -96,9 +130,13 @@ def _keep_one(positions: Tensor, confidence: Tensor, source_view: Tensor, K: Ten
             continue
         p = pos[ids]
         if budget.grid_step > 1:
-            uv, _ = project(p, Kd[v], w2cd[v])
+            uv, z = project(p, Kd[v], w2cd[v])
             ci, cj = _cells(uv, stride)
-            keep[ids] &= (ci % budget.grid_step == 0) & (cj % budget.grid_step == 0)
+            on_grid = (ci % budget.grid_step == 0) & (cj % budget.grid_step == 0)
+            if budget.adaptive:
+                cols = colors[ids] if colors is not None else torch.zeros_like(p)
+                on_grid |= _detailed(ci, cj, torch.log(z.clamp_min(1e-30)), cols, h, w, budget)
+            keep[ids] &= on_grid
         if budget.merges:
             for u in range(v):
                 uv, z = project(p, Kd[u], w2cd[u])
@@ -124,7 +162,8 @@ def keep_mask(points: PointSet, budget: PointBudget, stride: int = 4) -> Tensor:
     """``(B, M)`` bool: the points each batch element keeps under ``budget`` (before batch padding)."""
     cams = points.cameras
     masks = [_keep_one(points.positions[b].detach(), points.confidence[b].detach(), points.source_view[b],
-                       cams.K[b].detach(), cams.w2c[b].detach(), cams.height, cams.width, budget, stride)
+                       cams.K[b].detach(), cams.w2c[b].detach(), cams.height, cams.width, budget, stride,
+                       colors=points.colors[b].detach())
              for b in range(points.batch_size)]
     return torch.stack(masks) if masks else torch.ones(0, points.num_points, dtype=torch.bool)
 

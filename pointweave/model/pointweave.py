@@ -26,7 +26,7 @@ from ..cameras import Cameras, pixel_grid
 from ..errors import PointWeaveError
 from ..presets import ModelConfig, get_preset
 from ..views import Views
-from .attention import RayPointAttention, ray_frame
+from .attention import AttentionResult, RayPointAttention, ray_frame
 from .backbone import DepthBackbone, depth_from_tau
 from .budget import apply_budget
 from .decoder import NAFDecoder
@@ -81,6 +81,30 @@ def _chunks(n: int, chunk: int, min_tail: int = 16) -> list[tuple[int, int]]:
         (a, _), (_, b) = bounds[-2], bounds[-1]
         bounds[-2:] = [(a, b)]
     return bounds
+
+
+def _adaptive_radius2(target: Cameras, context: Cameras, stride: int, k_radius: float) -> Tensor:
+    """``(B,)`` squared adaptive-K radius in target pixels: ``k_radius`` lifting cells of the context views,
+    scaled by the focal ratio (a target camera that zooms in sees the context grid's cells larger)."""
+    def focal(K: Tensor) -> Tensor:
+        return torch.sqrt((K[..., 0, 0] * K[..., 1, 1]).abs().float())
+
+    ratio = focal(target.K) / focal(context.K).mean(-1)
+    return (k_radius * stride * ratio) ** 2
+
+
+def _k_levels(uv: Tensor, idx: Tensor, valid: Tensor, queries: Tensor, radius2: Tensor, k_min: int, K: int) -> Tensor:
+    """``(n,)`` long: each pixel's candidate count under adaptive K (the same for every batch element: the max).
+
+    ``uv`` ``(B, M, 2)`` projected points, ``idx``/``valid`` ``(B, n, K)``, ``queries`` ``(n, 2)`` pixel centres:
+    the candidates within the radius, rounded up to a multiple of ``k_min``, clamped to [k_min, K].
+    """
+    with torch.no_grad():
+        cand = torch.gather(uv.float(), 1, idx.reshape(idx.shape[0], -1, 1).expand(-1, -1, 2)).view(*idx.shape, 2)
+        d2 = ((cand - queries.to(cand.dtype).unsqueeze(1)) ** 2).sum(-1)  # (B, n, K)
+        inside = (valid & (d2 <= radius2.view(-1, 1, 1))).sum(-1).amax(0)  # (n,)
+        levels = torch.div(inside + k_min - 1, k_min, rounding_mode="floor") * k_min
+        return levels.clamp(k_min, K)
 
 
 class _Timer:
@@ -186,6 +210,8 @@ class PointWeave(nn.Module):
         timings: dict | None = None,
         knn_backend: str = "auto",
         retrieval: bool = True,
+        k_min: int | None = None,
+        k_radius: float = 1.8,
     ) -> RenderOutput:
         """Render target cameras from a point set.
 
@@ -201,6 +227,15 @@ class PointWeave(nn.Module):
             knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
             retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is
                 all zeros, so the decoder sees only the point features and cues.
+            k_min: adaptive K per pixel (issue #7). None (default): every pixel attends over K
+                candidates. Otherwise a pixel attends over the candidates that project within
+                ``k_radius`` context-grid cells of it (``k_radius · stride`` pixels, scaled by the
+                target/context focal ratio), rounded up to a multiple of ``k_min`` and clamped to
+                [k_min, K]: where the point budget thinned the points (flat regions), fewer
+                candidates fall in that radius, and the attention, the render's largest cost,
+                shrinks with them. Pixels are grouped by their K, so each group runs at its size.
+            k_radius: the adaptive-K radius in context lifting-grid cells; 1.8 holds ≈ 20 points
+                of two views at the full stride-4 density (2 · π · 1.8² ≈ 20).
         """
         cfg = self.cfg
         K = int(K or cfg.knn_k)
@@ -209,6 +244,9 @@ class PointWeave(nn.Module):
         chunk = max(16, int(chunk))  # >= 16 rows keeps BLAS on one code path
         if K < 1:
             raise PointWeaveError(f"K and chunk must be >= 1, got K={K}, chunk={chunk}")
+        if k_min is not None and not (1 <= int(k_min) <= K and k_radius > 0):
+            raise PointWeaveError(f"adaptive K needs 1 <= k_min <= K and k_radius > 0, got k_min={k_min}, K={K}, "
+                                  f"k_radius={k_radius}")
         cams = target_cameras
         if cams.K.ndim == 3:
             cams = cams.reshape(cams.K.shape[0], 1)
@@ -243,6 +281,8 @@ class PointWeave(nn.Module):
             origins = origins.reshape(B, N, 3).float()
             dirs = dirs.reshape(B, N, 3).float()
             ex, ey = ray_frame(dirs, cam.w2c.float())
+            if k_min is not None:
+                radius2 = _adaptive_radius2(cam, points.cameras, cfg.stride, k_radius)  # (B,)
             parts: dict[str, list[Tensor]] = {k: [] for k in ("z", "cues", "w", "depth", "count")}
             for s0, s1 in _chunks(N, chunk):
                 with timer("knn"):
@@ -250,8 +290,12 @@ class PointWeave(nn.Module):
                     idx = torch.stack([f[0] for f in found])  # (B, n, K)
                     valid = torch.stack([f[1] for f in found])
                 with timer("attention"):
-                    res = self.attention(origins[:, s0:s1], dirs[:, s0:s1], ex[:, s0:s1], ey[:, s0:s1], idx, valid,
-                                         points.positions, points.dirs, table)
+                    rays_ = (origins[:, s0:s1], dirs[:, s0:s1], ex[:, s0:s1], ey[:, s0:s1])
+                    if k_min is None:
+                        res = self.attention(*rays_, idx, valid, points.positions, points.dirs, table)
+                    else:
+                        levels = _k_levels(uv, idx, valid, pix[s0:s1], radius2, int(k_min), K)
+                        res = self._attend_grouped(rays_, idx, valid, levels, points, table)
                 with timer("retrieval"):
                     x = origins[:, s0:s1] + res.depth.unsqueeze(-1) * dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
                     wmap = retrieve_context(x, points.images, points.cameras, log_depths, views,
@@ -282,6 +326,27 @@ class PointWeave(nn.Module):
         st = lambda xs: torch.stack(xs, dim=1)
         return RenderOutput(image=st(images), depth=st(depths), mass=st(masses), entropy=st(ents), gap=st(gaps),
                             perp=st(perps), features=st(feats), context=st(ctxs), count=st(counts))
+
+    def _attend_grouped(self, rays_: tuple[Tensor, ...], idx: Tensor, valid: Tensor, levels: Tensor,
+                        points: PointSet, table: Tensor) -> AttentionResult:
+        """The attention with pixel i over its first ``levels[i]`` candidates; one call per distinct level.
+
+        ``idx``/``valid`` ``(B, n, K)`` sorted nearest first, ``levels`` ``(n,)``. Returns the fields
+        the renderer uses (z, depth, mass, entropy, gap, perp, count), ``(B, n, ...)``; alpha is not kept.
+        """
+        B, n, _ = idx.shape
+        out: dict[str, Tensor] = {}
+        for level in torch.unique(levels).tolist():
+            rows = torch.nonzero(levels == level).squeeze(-1)
+            res = self.attention(*(r.index_select(1, rows) for r in rays_), idx[:, rows, :level],
+                                 valid[:, rows, :level], points.positions, points.dirs, table)
+            for name in ("z", "depth", "mass", "entropy", "gap", "perp", "count"):
+                value = getattr(res, name)
+                if name not in out:
+                    out[name] = value.new_zeros(B, n, *value.shape[2:])
+                out[name][:, rows] = value
+        empty = idx.new_zeros(B, n, 0)
+        return AttentionResult(alpha=empty.float(), alpha_bg=out["mass"].new_zeros(B, n), **out)
 
     def forward(self, context: Views, target_cameras: Cameras, K: int | None = None,
                 chunk: int | None = None) -> tuple[PointSet, RenderOutput]:
