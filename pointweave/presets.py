@@ -238,16 +238,15 @@ class ModelConfig:
 
 
 #: Each preset's default point budget (what ``ModelConfig.point_budget = None`` resolves to).
-#: ``paper`` keeps every point, as the paper does. ``cpu`` keeps every point too, by measurement
-#: (``scripts/bench_budget.py``: shipped weights, 256², 3 neighbour triplets per real set): the
-#: merge (tolerance 0.05) keeps 80 / 95 / 87 % of the points on temple / fox / fern for
-#: −0.11 / +0.01 / −0.01 dB, short of the issue's target (≥ 30 % fewer at ≤ 0.1 dB), because
-#: these weights' depths disagree across views (median |Δ log z| 0.07 / 0.42 / 0.12 where a view's
-#: points land in the other), and render time does not fall with M anyway (its per-pixel work is
-#: set by K). Revisit when the depth is better: the merge's ceiling with 2 views is ~50 %.
+#: ``paper`` keeps every point, as the paper does. ``cpu`` uses the adaptive stride, by measurement
+#: (``scripts/bench_budget.py``, shipped weights, 256², 10 neighbour triplets per real set): it keeps
+#: 44 / 49 / 64 % of the points on temple / fox / fern for +0.05 / +0.14 / −0.07 dB, while the merge
+#: (tolerance 0.05) kept 78 / 95 / 80 % (the weights' depths disagree across views) and plain stride 8
+#: lost up to 0.36 dB (fern). Render time hardly moves with M either way (its per-pixel work is set by
+#: K); what the budget saves is the point set itself: memory, PLY size, the KNN build.
 POINT_BUDGETS: dict[str, PointBudget] = {
     "paper": PointBudget(mode="off"),
-    "cpu": PointBudget(mode="off"),
+    "cpu": PointBudget(mode="off", grid_step=2, detail_color=0.1),  # = budget.BUDGET_SETTINGS["adaptive"]
 }
 
 #: The paper's model: C = 32, R = 8, K = 20, stride 4, DepthSplat-small-sized backbone

@@ -46,7 +46,10 @@ def main() -> None:
     stages = [stage_record(run) for run in args.runs]
     provenance = {"stages": stages, "data": "procedural only (ingest/procedural.py); no real photo set",
                   "note": args.note}
-    save_checkpoint(args.out, final["model"], final["preset"], final["model_config"], provenance=provenance)
+    # the point budget is an inference choice, not a property of the weights: left out, it resolves to
+    # the preset's default (presets.POINT_BUDGETS) when the weights load
+    model_config = {k: v for k, v in final["model_config"].items() if k != "point_budget"}
+    save_checkpoint(args.out, final["model"], final["preset"], model_config, provenance=provenance)
     size_mb = args.out.stat().st_size / 2**20
     print(json.dumps({"out": str(args.out), "size_mb": round(size_mb, 2), **provenance}, indent=1))
 

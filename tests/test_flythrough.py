@@ -310,7 +310,7 @@ def test_export_ply_command(scene_dir, tmp_path):
     from pointweave.ply import load_ply
 
     rc = main(["export-ply", str(scene_dir), "-o", str(tmp_path / "p.ply"), "--untrained", "--context", "3",
-               "--encode-size", "32x24", "--frame", "normalized", "--quiet"])
+               "--encode-size", "32x24", "--frame", "normalized", "--quiet", "--point-budget", "stride4"])
     assert rc == 0
     points, info = load_ply(tmp_path / "p.ply")
     assert points.num_points == 3 * (24 // 4) * (32 // 4) and points.images.shape == (1, 3, 3, 24, 32)
@@ -327,12 +327,13 @@ def test_export_ply_point_budget_flag(scene_dir, tmp_path, capsys):
     full = 3 * (24 // 4) * (32 // 4)
     assert main(["export-ply", *common, "-o", str(tmp_path / "s8.ply"), "--point-budget", "stride8"]) == 0
     assert load_ply(tmp_path / "s8.ply")[0].num_points == full // 4
-    assert main(["export-ply", *common, "-o", str(tmp_path / "ad.ply"), "--point-budget", "adaptive"]) == 0
-    assert main(["export-ply", *common, "-o", str(tmp_path / "all.ply")]) == 0
+    assert main(["export-ply", *common, "-o", str(tmp_path / "default.ply")]) == 0  # the cpu preset's: adaptive
+    assert main(["export-ply", *common, "-o", str(tmp_path / "all.ply"), "--point-budget", "stride4"]) == 0
     every = load_ply(tmp_path / "all.ply")[0]
-    assert every.num_points == full  # the cpu preset's default keeps every point
-    adaptive = load_ply(tmp_path / "ad.ply")[0]
+    assert every.num_points == full
+    adaptive = load_ply(tmp_path / "default.ply")[0]
     expected = apply_budget(every, budget_setting("adaptive"))
+    assert full // 4 < adaptive.num_points < full
     assert adaptive.num_points == expected.num_points and torch.equal(adaptive.positions, expected.positions)
     with pytest.raises(SystemExit):
         main(["export-ply", *common, "-o", str(tmp_path / "x.ply"), "--point-budget", "stride16"])

@@ -55,9 +55,12 @@ BUDGET_SETTINGS: dict[str, PointBudget] = {
     "stride8": PointBudget(mode="off", grid_step=2),
     "merge": PointBudget(mode="merge"),
     "merge+conf": PointBudget(mode="merge+confidence"),
-    # stride 8 where a 2 x 2 block of cells is flat, stride 4 where it has depth or colour detail
-    # (thresholds chosen by scripts/bench_budget.py on the real sets; see the README)
-    "adaptive": PointBudget(mode="off", grid_step=2, detail_depth=0.02, detail_color=0.08),
+    # stride 8 where a 2 x 2 block of cells is uniform in colour, stride 4 where it has detail. Colour,
+    # not depth: the predicted depths vary by > 0.03 in log z inside almost every block of the phone
+    # and LLFF sets (fox / fern kept 98-99 % with a depth test), while the colour test alone kept
+    # 44 / 49 / 64 % of temple / fox / fern for +0.05 / +0.14 / -0.07 dB (scripts/bench_budget.py,
+    # 10 triplets, 256²; threshold 0.06 kept 50 / 63 / 78 %)
+    "adaptive": PointBudget(mode="off", grid_step=2, detail_color=0.1),
 }
 
 
