@@ -64,8 +64,9 @@ __all__ = ["BenchConfig", "QUICK", "PeakMemory", "run_bench", "summarize_setting
            "UNTRAINED_BUDGETS", "CLOCKS"]
 
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
-#: budgets whose point count does not depend on the predicted depth (the only ones timed untrained)
-UNTRAINED_BUDGETS = ("stride4", "stride8")
+#: budgets whose point count does not depend on the predicted depth (the only ones timed untrained;
+#: the adaptive stride tests the photos' colours)
+UNTRAINED_BUDGETS = ("stride4", "stride8", "adaptive")
 STAGES = ("knn", "attention", "retrieval", "decoder")
 
 
@@ -79,7 +80,7 @@ class BenchConfig:
 
     sizes: tuple[int, ...] = (128, 256, 512)
     Ks: tuple[int, ...] = (1, 2, 5, 10, 20, 40)
-    budgets: tuple[str, ...] = ("stride4", "stride8", "merge", "merge+conf")
+    budgets: tuple[str, ...] = ("stride4", "stride8", "adaptive", "merge", "merge+conf")
     presets: tuple[str, ...] = ("cpu", "paper")
     repeats: int = 3
     triplets: int = 2

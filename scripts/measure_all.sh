@@ -63,7 +63,7 @@ consistency() {  # #7: roll / FOV / anisotropy / world-scale sweeps
     "$DATA/llff_fern" --size 256 --triplets 2 -o "$OUT/consistency" "${ck[@]}"
 }
 budget() {  # #7: adaptive point budget, points kept and PSNR change per scene
-  run budget "$PY" scripts/bench_budget.py --clock cpu --cache "$OUT/.pointweave_scenes" -o "$OUT/budget.json" \
+  run budget "$PY" scripts/bench_budget.py --clock cpu --triplets 10 --cache "$OUT/.pointweave_scenes" -o "$OUT/budget.json" \
     "${ck[@]}"
 }
 bench_model() {  # #4: encode/render per 256² frame, stage shares, both presets
