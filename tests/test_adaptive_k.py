@@ -4,6 +4,7 @@ and gets exactly what a fixed-K render with that pixel's K gives it."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -95,3 +96,20 @@ def test_adaptive_k_is_chunk_invariant(scene):
         part = model.render(points, tgt, K=12, k_min=4, chunk=100)
     for f in dataclasses.fields(whole):
         torch.testing.assert_close(getattr(part, f.name), getattr(whole, f.name), rtol=1e-5, atol=1e-5)
+
+
+def test_the_decoder_sees_the_entropy_rescaled_to_the_presets_k(scene, monkeypatch):
+    model, points, tgt = scene
+    seen = []
+    forward = type(model.decoder).forward
+    monkeypatch.setattr(type(model.decoder), "forward", lambda self, x, w: seen.append(x) or forward(self, x, w))
+    C = model.cfg.point_dim
+    with torch.no_grad():
+        for K in (model.cfg.knn_k, 7):
+            out = model.render(points, tgt, K=K)
+            entropy_in = seen[-1][:, C + 2]
+            factor = 1.0 if K == model.cfg.knn_k else math.log(model.cfg.knn_k + 1) / math.log(K + 1)
+            if K == model.cfg.knn_k:  # exactly the raw cue at the preset's K: the trained behaviour is unchanged
+                assert torch.equal(entropy_in, out.entropy[:, 0])
+            torch.testing.assert_close(entropy_in, out.entropy[:, 0] * factor)
+    assert out.entropy.max() <= math.log(7 + 1) + 1e-5  # the returned cue stays the raw entropy

@@ -15,10 +15,21 @@ def test_colmap_registers_every_demo_photo(tmp_path):
     num, size = 16, (240, 320)  # smaller than `make demo`'s 24 x 480x640, same scene design
     write_photo_folder(0, tmp_path / "photos", num_photos=num, size=size)
     database = tmp_path / "database.db"
-    pycolmap.extract_features(database, tmp_path / "photos", camera_mode=pycolmap.CameraMode.SINGLE)
-    pycolmap.match_exhaustive(database)
+    # one thread and a fixed seed: multi-threaded RANSAC made this test flaky (1 run in 4 converged to a
+    # 2° median error under load)
+    pycolmap.set_random_seed(0)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = 1
+    pycolmap.extract_features(database, tmp_path / "photos", camera_mode=pycolmap.CameraMode.SINGLE,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = 1
+    pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
     (tmp_path / "sparse").mkdir()
-    reconstructions = pycolmap.incremental_mapping(database, tmp_path / "photos", tmp_path / "sparse")
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.num_threads = 1
+    mapping.random_seed = 0
+    reconstructions = pycolmap.incremental_mapping(database, tmp_path / "photos", tmp_path / "sparse", options=mapping)
     assert reconstructions, "COLMAP reconstructed nothing"
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
     assert best.num_reg_images() == num

@@ -13,6 +13,7 @@ whole frame, so the result is identical whatever the chunk size.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -283,7 +284,7 @@ class PointWeave(nn.Module):
             ex, ey = ray_frame(dirs, cam.w2c.float())
             if k_min is not None:
                 radius2 = _adaptive_radius2(cam, points.cameras, cfg.stride, k_radius)  # (B,)
-            parts: dict[str, list[Tensor]] = {k: [] for k in ("z", "cues", "w", "depth", "count")}
+            parts: dict[str, list[Tensor]] = {k: [] for k in ("z", "cues", "w", "depth", "count", "slots")}
             for s0, s1 in _chunks(N, chunk):
                 with timer("knn"):
                     found = [ix.query(pix[s0:s1], K) for ix in index]
@@ -293,6 +294,7 @@ class PointWeave(nn.Module):
                     rays_ = (origins[:, s0:s1], dirs[:, s0:s1], ex[:, s0:s1], ey[:, s0:s1])
                     if k_min is None:
                         res = self.attention(*rays_, idx, valid, points.positions, points.dirs, table)
+                        levels = torch.full((s1 - s0,), K, dtype=torch.long, device=dev)
                     else:
                         levels = _k_levels(uv, idx, valid, pix[s0:s1], radius2, int(k_min), K)
                         res = self._attend_grouped(rays_, idx, valid, levels, points, table)
@@ -306,13 +308,22 @@ class PointWeave(nn.Module):
                 parts["cues"].append(torch.stack([res.depth, res.mass, res.entropy, res.gap, res.perp], -1))
                 parts["w"].append(wmap)
                 parts["count"].append(res.count)
+                parts["slots"].append(levels)
             z = torch.cat(parts["z"], 1).reshape(B, H, W, C).permute(0, 3, 1, 2)
             cues = torch.cat(parts["cues"], 1).reshape(B, H, W, NUM_CUES).permute(0, 3, 1, 2)
             wmap = torch.cat(parts["w"], 1).reshape(B, H, W, -1).permute(0, 3, 1, 2)
             count = torch.cat(parts["count"], 1).reshape(B, H, W)
+            slots = torch.cat(parts["slots"]).reshape(1, 1, H, W)  # the K each pixel attended over
             with timer("decoder"):
                 # Z̃ = [Z, cues]; the depth cue enters as log d̂ (bounded, a shift under rescaling)
-                dec_cues = torch.cat([torch.log(cues[:, :1].clamp_min(1e-6)), cues[:, 1:]], dim=1)
+                # the entropy over K + 1 slots grows like log(K + 1): the decoder sees it rescaled to the
+                # preset's K (an identity at that K), so K stays a render-time dial. Measured on fern / fox
+                # (3 triplets, 256², shipped weights): raw entropy at K = 10 lost 1.2 / 2.2 dB against
+                # K = 20, rescaled 0.0 / 0.2 dB
+                scale = torch.where(slots == cfg.knn_k, 1.0, math.log(cfg.knn_k + 1) / torch.log(slots.float() + 1))
+                entropy = cues[:, 2:3] * scale
+                dec_cues = torch.cat([torch.log(cues[:, :1].clamp_min(1e-6)), cues[:, 1:2], entropy, cues[:, 3:]],
+                                     dim=1)
                 rgb = self.decoder(torch.cat([z, dec_cues], dim=1), wmap)
             images.append(rgb)
             depths.append(cues[:, 0])
