@@ -95,6 +95,7 @@ class FlythroughConfig:
         preset, checkpoint, untrained, device: the model (see :func:`pointweave.pretrained.load_model`).
         point_budget: a named point budget (:data:`pointweave.model.budget.BUDGET_SETTINGS`) applied at
             encode time instead of the preset's default; None keeps the preset's.
+        k_min: adaptive K per pixel (``PointWeave.render(k_min=...)``); None keeps the preset's.
         contact_frames: frames on the contact sheet.
         crf: x264 quality (lower is better).
         ply: also export the encoded points to this PLY (see :mod:`pointweave.ply`).
@@ -119,6 +120,7 @@ class FlythroughConfig:
     untrained: bool = False
     device: str = "cpu"
     point_budget: str | None = None
+    k_min: int | None = None
     contact_frames: int = 8
     crf: int = 18
     ply: str | None = None
@@ -475,6 +477,8 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         from pointweave.model.budget import budget_setting
 
         model.cfg.point_budget = budget_setting(cfg.point_budget)  # raises naming the valid ones
+    if cfg.k_min is not None:
+        model.cfg.knn_k_min = cfg.k_min
     stages["load_model"] = time.perf_counter() - t0
     if cfg.adapt_seconds > 0:
         # the accuracy end of the dial: fine-tune on this scene's own photos first
@@ -628,6 +632,8 @@ def model_for_points(info, cfg: FlythroughConfig):
     seed = int(info.extra.get("seed", cfg.seed))
     model, model_info = load_model(preset, checkpoint, device=resolve_device(cfg.device), allow_untrained=untrained,
                                    seed=seed)
+    if cfg.k_min is not None:
+        model.cfg.knn_k_min = cfg.k_min
     if (model.cfg.point_dim, model.cfg.rank) != (info.point_dim, info.rank):
         raise PlyError(f"the points have C={info.point_dim}, R={info.rank} but the model has C={model.cfg.point_dim}, "
                        f"R={model.cfg.rank}; use the checkpoint they were exported with")

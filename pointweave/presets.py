@@ -189,6 +189,8 @@ class ModelConfig:
         point_dim: C, width of b_j and of the attention feature z_i.
         rank: R, columns of A_j and size of the per-ray appearance code u_θ.
         knn_k: K, candidates per target ray (changeable at render time).
+        knn_k_min: adaptive K per pixel by default (``render(k_min=...)``): None or 0 attends over
+            K candidates everywhere, as the paper does.
         stride: points are lifted on a stride-``stride`` pixel grid (M = V·H/s·W/s).
         context_views_for_retrieval: V_c, colours are fetched from the first and last views.
         render_chunk: default number of target pixels processed at once on the CPU (2048 keeps the
@@ -203,6 +205,7 @@ class ModelConfig:
     point_dim: int = 32
     rank: int = 8
     knn_k: int = 20
+    knn_k_min: int | None = None
     stride: int = 4
     context_views_for_retrieval: int = 2
     render_chunk: int = 2048

@@ -84,9 +84,28 @@ def test_thinner_points_get_fewer_candidates(scene):
 
 def test_adaptive_k_arguments_are_checked(scene):
     model, points, tgt = scene
-    for kw in ({"K": 5, "k_min": 6}, {"K": 5, "k_min": 0}, {"K": 5, "k_min": 2, "k_radius": 0.0}):
+    for kw in ({"K": 5, "k_min": -1}, {"K": 5, "k_min": 2, "k_radius": 0.0}):
         with pytest.raises(PointWeaveError, match="adaptive K"):
             model.render(points, tgt, **kw)
+    with torch.no_grad():  # 0 and k_min >= K mean a fixed K
+        ref = model.render(points, tgt, K=5)
+        for k_min in (0, 5, 9):
+            assert torch.equal(model.render(points, tgt, K=5, k_min=k_min).image, ref.image)
+
+
+def test_the_presets_k_min_is_the_default_and_zero_turns_it_off(scene):
+    model, points, tgt = scene
+    with torch.no_grad():
+        fixed = model.render(points, tgt, K=12)
+        explicit = model.render(points, tgt, K=12, k_min=4, k_radius=1.2)
+        model.cfg.knn_k_min = 4
+        try:
+            by_default = model.render(points, tgt, K=12, k_radius=1.2)
+            off = model.render(points, tgt, K=12, k_min=0)
+        finally:
+            model.cfg.knn_k_min = None
+    assert torch.equal(by_default.image, explicit.image) and torch.equal(off.image, fixed.image)
+    assert not torch.equal(explicit.count, fixed.count)
 
 
 def test_adaptive_k_is_chunk_invariant(scene):

@@ -338,3 +338,13 @@ def test_export_ply_point_budget_flag(scene_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["export-ply", *common, "-o", str(tmp_path / "x.ply"), "--point-budget", "stride16"])
     assert "stride16" in capsys.readouterr().err and not (tmp_path / "x.ply").exists()
+
+
+def test_render_flags_reach_the_config():
+    from pipelines.cli import build_parser
+    from pipelines.commands._model_args import config_from_args
+
+    args = build_parser().parse_args(["flythrough", "in", "-o", "o.mp4", "--k-min", "5", "--point-budget", "stride8"])
+    cfg = config_from_args(args)
+    assert cfg.k_min == 5 and cfg.point_budget == "stride8"
+    assert config_from_args(build_parser().parse_args(["render", "--points", "p.ply", "-o", "o.mp4"])).k_min is None

@@ -21,9 +21,9 @@ def size_type(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True) -> None:
+def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True, k_min: bool = True) -> None:
     """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
-    train or render already-encoded points)."""
+    train or render already-encoded points), ``k_min`` adds ``--k-min`` (commands that render)."""
     group = parser.add_argument_group("model")
     group.add_argument("--preset", default=None, help="model preset (default: the checkpoint's, else cpu)")
     group.add_argument("--checkpoint", default=None,
@@ -32,6 +32,10 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
                        help="no trained weights yet: run with seeded random weights (plumbing check only)")
     group.add_argument("--seed", type=int, default=0, help="seed of the --untrained random weights")
     group.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    if k_min:
+        group.add_argument("--k-min", type=int, default=None, metavar="N",
+                           help="adaptive K per pixel: pixels with few points nearby attend over as few as N "
+                                "candidates (0: a fixed K everywhere; default: the preset's)")
     if not point_budget:
         return
     from pointweave.model.budget import BUDGET_SETTINGS
@@ -77,7 +81,7 @@ def config_from_args(args: argparse.Namespace):
         "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",
         "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
         "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
-        "point_budget": "point_budget",
+        "point_budget": "point_budget", "k_min": "k_min",
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
     }

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    add_model_arguments(parser, point_budget=False)
+    add_model_arguments(parser, point_budget=False, k_min=False)
 
 
 def run(args: argparse.Namespace) -> int:

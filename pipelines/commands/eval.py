@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         from pointweave.model.budget import budget_setting
 
         model.cfg.point_budget = budget_setting(args.point_budget)
+    if args.k_min is not None:
+        model.cfg.knn_k_min = args.k_min
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "

@@ -228,13 +228,14 @@ class PointWeave(nn.Module):
             knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
             retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is
                 all zeros, so the decoder sees only the point features and cues.
-            k_min: adaptive K per pixel (issue #7). None (default): every pixel attends over K
-                candidates. Otherwise a pixel attends over the candidates that project within
-                ``k_radius`` context-grid cells of it (``k_radius · stride`` pixels, scaled by the
-                target/context focal ratio), rounded up to a multiple of ``k_min`` and clamped to
-                [k_min, K]: where the point budget thinned the points (flat regions), fewer
-                candidates fall in that radius, and the attention, the render's largest cost,
-                shrinks with them. Pixels are grouped by their K, so each group runs at its size.
+            k_min: adaptive K per pixel (issue #7). None: the preset's (``cfg.knn_k_min``); 0, or
+                k_min ≥ K: every pixel attends over K candidates. Otherwise a pixel attends over
+                the candidates that project within ``k_radius`` context-grid cells of it
+                (``k_radius · stride`` pixels, scaled by the target/context focal ratio), rounded
+                up to a multiple of ``k_min`` and clamped to [k_min, K]: where the point budget
+                thinned the points (flat regions), fewer candidates fall in that radius, and the
+                attention, the render's largest cost, shrinks with them. Pixels are grouped by
+                their K, so each group runs at its size.
             k_radius: the adaptive-K radius in context lifting-grid cells; 1.8 holds ≈ 20 points
                 of two views at the full stride-4 density (2 · π · 1.8² ≈ 20).
         """
@@ -245,9 +246,12 @@ class PointWeave(nn.Module):
         chunk = max(16, int(chunk))  # >= 16 rows keeps BLAS on one code path
         if K < 1:
             raise PointWeaveError(f"K and chunk must be >= 1, got K={K}, chunk={chunk}")
-        if k_min is not None and not (1 <= int(k_min) <= K and k_radius > 0):
-            raise PointWeaveError(f"adaptive K needs 1 <= k_min <= K and k_radius > 0, got k_min={k_min}, K={K}, "
+        k_min = cfg.knn_k_min if k_min is None else k_min
+        if k_min is not None and not (int(k_min) >= 0 and k_radius > 0):
+            raise PointWeaveError(f"adaptive K needs k_min >= 0 and k_radius > 0, got k_min={k_min}, "
                                   f"k_radius={k_radius}")
+        if k_min is not None and not 1 <= int(k_min) < K:
+            k_min = None  # 0 or >= K: a fixed K
         cams = target_cameras
         if cams.K.ndim == 3:
             cams = cams.reshape(cams.K.shape[0], 1)
