@@ -44,11 +44,9 @@ from pointweave.views import prepare_views  # noqa: E402
 SCENES = ["../shared/data/middlebury_templeRing", "../shared/data/fox", "../shared/data/llff_fern"]
 VARIANTS = [
     "stride8", "adaptive", "off:grid_step=2,detail_color=0.06", "off:grid_step=2,detail_color=0.15",
-    "confidence:min_confidence=0.2",
-    "merge:merge_tolerance=0.02", "merge:merge_tolerance=0.05",
-    "merge+confidence:merge_tolerance=0.05,min_confidence=0.15",
-    # adaptive K per pixel (render(k_min=10)): every point, and with the adaptive stride
-    "off@20:10", "adaptive@20:10",
+    "merge:merge_tolerance=0.05", "merge+confidence:merge_tolerance=0.05,min_confidence=0.15",
+    # K as the dial (fixed K = 10 / 5), and adaptive K per pixel (render(k_min=...)) on the adaptive stride
+    "off@10", "off@5", "adaptive@10", "adaptive@20:10", "adaptive@20:5",
 ]
 
 
