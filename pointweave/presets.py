@@ -295,6 +295,18 @@ def get_preset(name: str) -> ModelConfig:
     return copy.deepcopy(PRESETS[name])
 
 
+def describe_budget(budget: PointBudget) -> str:
+    """One phrase: ``off``, ``merge (grid step 2)``, ``adaptive stride (colour detail 0.1)``, ..."""
+    text = "adaptive stride" if budget.adaptive and budget.mode == "off" else budget.mode
+    extras = []
+    if budget.grid_step > 1:
+        extras.append(f"grid step {budget.grid_step}")
+    if budget.adaptive:
+        extras += [f"{what} detail {value:g}" for what, value in (("depth", budget.detail_depth),
+                                                                  ("colour", budget.detail_color)) if value is not None]
+    return text + (f" ({', '.join(extras)})" if extras else "")
+
+
 def describe_preset(name: str) -> str:
     """Parameter counts per part of preset ``name`` (built on the meta device: no memory, no time)."""
     import torch
@@ -307,8 +319,8 @@ def describe_preset(name: str) -> str:
     counts = model.parameter_counts()
     lines = [f"preset {name}: C={cfg.point_dim} R={cfg.rank} K={cfg.knn_k} stride={cfg.stride} "
              f"D={cfg.backbone.num_depth_candidates} ({cfg.backbone.depth_sampling} depth) "
-             f"decoder width={cfg.decoder.width} point budget={cfg.point_budget.mode}"
-             + (f" (grid step {cfg.point_budget.grid_step})" if cfg.point_budget.grid_step > 1 else "")]
+             f"decoder width={cfg.decoder.width} point budget={describe_budget(cfg.point_budget)}"
+             + (f" adaptive K from {cfg.knn_k_min}" if cfg.knn_k_min else "")]
     for part, n in counts.items():
         lines.append(f"  {part:<12} {n:>12,d}  ({n / 1e6:.2f} M)")
     return "\n".join(lines)
