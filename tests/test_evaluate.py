@@ -70,12 +70,15 @@ def test_eval_command_end_to_end_on_a_procedural_scene(tmp_path, capsys):
     write_scene(3, tmp_path / "scene", ProceduralConfig(size=(32, 32)), num_views=4)
     out = tmp_path / "eval"
     code = main(["eval", str(tmp_path / "scene"), "-o", str(out), "--untrained", "--size", "32x32",
-                 "--max-entries", "2", "--grids", "1"])
+                 "--max-entries", "2", "--grids", "1", "--point-budget", "stride8", "--k-min", "5"])
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     methods = summary["methods"]
     assert set(methods) == {"model", "no_retrieval", "nearest", "splat"}
     assert summary["meta"]["lpips"] in ("available", "unavailable")
+    # what was rendered with is on record
+    assert summary["meta"]["K"] == 20 and summary["meta"]["k_min"] == 5
+    assert summary["meta"]["point_budget"]["grid_step"] == 2
     assert all(m["psnr"] is not None and m["psnr"] > 0 for m in methods.values())
     assert len(list((out / "grids").glob("*.png"))) == 1
     assert (out / "per_scene.csv").read_text().count("\n") == 1 + 4

@@ -86,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
             rows += evaluate_scene(model, scene, index, cfg, path.name, out_dir=staging, lpips=lpips,
                                    device=args.device)
     summary = summarize(rows)
-    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": cfg.K,
+    from dataclasses import asdict
+
+    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": cfg.K or model.cfg.knn_k,
+            "k_min": model.cfg.knn_k_min, "point_budget": asdict(model.cfg.point_budget),
             "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
             "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
             "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
