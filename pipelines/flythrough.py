@@ -474,9 +474,9 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
                              seed=cfg.seed)
     if cfg.point_budget is not None:
-        from pointweave.model.budget import budget_setting
+        from pointweave.model.budget import parse_budget
 
-        model.cfg.point_budget = budget_setting(cfg.point_budget)  # raises naming the valid ones
+        model.cfg.point_budget = parse_budget(cfg.point_budget)  # raises naming the valid ones
     if cfg.k_min is not None:
         model.cfg.knn_k_min = cfg.k_min
     stages["load_model"] = time.perf_counter() - t0

@@ -25,7 +25,7 @@ import argparse
 import json
 import statistics
 import sys
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -36,7 +36,7 @@ from pipelines.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E
 from pipelines.commands._scenes import scene_for  # noqa: E402
 from pipelines.metrics import psnr, ssim  # noqa: E402
 from pointweave.atomic import atomic_file  # noqa: E402
-from pointweave.model.budget import BUDGET_SETTINGS, apply_budget, budget_setting  # noqa: E402
+from pointweave.model.budget import apply_budget, parse_budget  # noqa: E402
 from pointweave.presets import PointBudget  # noqa: E402
 from pointweave.pretrained import load_model  # noqa: E402
 from pointweave.views import prepare_views  # noqa: E402
@@ -51,21 +51,12 @@ VARIANTS = [
 
 
 def parse_variant(text: str) -> tuple[PointBudget, int | None, int | None]:
-    """``MODE[:key=value,...][@K[:KMIN]]`` or ``NAME[@...]`` (a named budget) -> the budget, the render K
-    (None: the preset's) and the adaptive-K minimum (None: fixed K)."""
+    """``BUDGET[@K[:KMIN]]`` (BUDGET: a named budget or ``MODE:key=value,...``, see
+    :func:`pointweave.model.budget.parse_budget`) -> the budget, the render K (None: the preset's) and the
+    adaptive-K minimum (None: fixed K)."""
     text, _, k = text.partition("@")
     k, _, kmin = k.partition(":")
-    if text in BUDGET_SETTINGS:
-        return budget_setting(text), int(k) if k else None, int(kmin) if kmin else None
-    mode, _, rest = text.partition(":")
-    kw = {}
-    types = {f.name: f.type for f in fields(PointBudget)}
-    for item in filter(None, rest.split(",")):
-        key, _, value = item.partition("=")
-        if key not in types or key == "mode":
-            raise SystemExit(f"bad variant {text!r}: unknown field {key!r}")
-        kw[key] = int(value) if key == "grid_step" else (value == "true" if key == "in_training" else float(value))
-    return PointBudget(mode=mode, **kw), int(k) if k else None, int(kmin) if kmin else None
+    return parse_budget(text), int(k) if k else None, int(kmin) if kmin else None
 
 
 @torch.inference_mode()

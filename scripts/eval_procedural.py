@@ -21,6 +21,7 @@ from ingest.procedural import ProceduralConfig
 from pipelines.baselines import forward_splat, nearest_view
 from pipelines.data import ProceduralDataset, collate
 from pipelines.metrics import psnr
+from pointweave.model.budget import parse_budget
 from pointweave.pretrained import load_model
 
 
@@ -31,6 +32,8 @@ def main() -> None:
     parser.add_argument("--size", default="64x64", help="WxH")
     parser.add_argument("--num", type=int, default=50)
     parser.add_argument("--K", type=int, default=None)
+    parser.add_argument("--point-budget", default=None,
+                        help="a named point budget or MODE:key=value,... (default: the preset's)")
     parser.add_argument("--photometric", choices=["realistic", "consistent"], default="realistic",
                         help="realistic: the training generator (each view its own exposure and white balance, "
                              "which no method can predict for a target); consistent: one exposure per capture "
@@ -39,6 +42,8 @@ def main() -> None:
     args = parser.parse_args()
     w, h = (int(v) for v in args.size.lower().split("x"))
     model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained)
+    if args.point_budget:
+        model.cfg.point_budget = parse_budget(args.point_budget)
     cfg = ProceduralConfig(size=(h, w), num_context=2, num_target=1)
     if args.photometric == "consistent":
         cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=0.0, white_balance_sigma=0.0)
@@ -58,6 +63,7 @@ def main() -> None:
                 scores[batch.regimes[0]][method].append(value)
                 scores["all"][method].append(value)
     result = {"checkpoint": info.checkpoint, "trained": info.trained, "size": [h, w], "num": args.num,
+              "point_budget": dataclasses.asdict(model.cfg.point_budget),
               "photometric": args.photometric,
               "psnr": {regime: {m: float(np.mean(v)) for m, v in methods.items()}
                        for regime, methods in scores.items()},

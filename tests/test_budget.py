@@ -162,6 +162,20 @@ def test_adaptive_stride_tests_colour_detail():
     assert int(keep_mask(pts, budget_setting("adaptive")).sum()) == 32 + 3  # the named budget tests colour too
 
 
+def test_budgets_parse_from_names_and_field_lists():
+    from pointweave.errors import PointWeaveError
+    from pointweave.model.budget import parse_budget
+
+    assert parse_budget("adaptive") == budget_setting("adaptive")
+    assert parse_budget("off:grid_step=2,detail_color=0.06") == PointBudget(grid_step=2, detail_color=0.06)
+    assert parse_budget("merge+confidence:merge_tolerance=0.02,min_confidence=0.3,detail_depth=none") == \
+        PointBudget(mode="merge+confidence", merge_tolerance=0.02, min_confidence=0.3)
+    for bad, words in (("stride16", "unknown point budget"), ("off:grid=2", "unknown field 'grid'"),
+                       ("off:grid_step=two", "not a number"), ("off:detail_color=-1", "detail_color")):
+        with pytest.raises(PointWeaveError, match=words):
+            parse_budget(bad)
+
+
 def test_off_is_the_identity_and_thresholds_never_empty_a_set():
     cams = _cameras([0.0, 0.5])
     pts = _point_set(cams, torch.full((1, 2, 8, 8), 2.0), confidence=torch.rand(1, 128) * 0.5)

@@ -21,6 +21,18 @@ def size_type(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+def budget_type(text: str) -> str:
+    """argparse type for ``--point-budget``: checked here, kept as text (the config stores the name)."""
+    from pointweave.errors import PointWeaveError
+    from pointweave.model.budget import parse_budget
+
+    try:
+        parse_budget(text)
+    except PointWeaveError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
 def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True, k_min: bool = True) -> None:
     """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
     train or render already-encoded points), ``k_min`` adds ``--k-min`` (commands that render)."""
@@ -40,9 +52,10 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
         return
     from pointweave.model.budget import BUDGET_SETTINGS
 
-    group.add_argument("--point-budget", default=None, choices=list(BUDGET_SETTINGS), metavar="NAME",
+    group.add_argument("--point-budget", default=None, type=budget_type, metavar="NAME",
                        help="points kept at encode time: " + ", ".join(BUDGET_SETTINGS)
-                       + " (default: the preset's; 'adaptive' keeps stride 4 only where the photos have detail)")
+                       + ", or MODE:key=value,... (default: the preset's; 'adaptive' thins to stride 8 where "
+                       "the photos are uniform)")
 
 
 def add_scene_arguments(parser: argparse.ArgumentParser) -> None:

@@ -58,9 +58,9 @@ def run(args: argparse.Namespace) -> int:
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed)
     if args.point_budget is not None:
-        from pointweave.model.budget import budget_setting
+        from pointweave.model.budget import parse_budget
 
-        model.cfg.point_budget = budget_setting(args.point_budget)
+        model.cfg.point_budget = parse_budget(args.point_budget)
     if args.k_min is not None:
         model.cfg.knn_k_min = args.k_min
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)

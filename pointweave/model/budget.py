@@ -47,7 +47,8 @@ from ..cameras import project
 from ..presets import PointBudget
 from .points import PointSet
 
-__all__ = ["PointBudget", "apply_budget", "keep_mask", "BUDGET_SETTINGS", "budget_setting", "take_points"]
+__all__ = ["PointBudget", "apply_budget", "keep_mask", "BUDGET_SETTINGS", "budget_setting", "parse_budget",
+           "take_points"]
 
 #: Named budgets that ``pointweave bench`` compares (the issue's "stride 4, stride 8 and the pruning levels").
 BUDGET_SETTINGS: dict[str, PointBudget] = {
@@ -71,6 +72,32 @@ def budget_setting(name: str) -> PointBudget:
     if name not in BUDGET_SETTINGS:
         raise PointWeaveError(f"unknown point budget {name!r}; valid: {', '.join(BUDGET_SETTINGS)}")
     return dataclasses.replace(BUDGET_SETTINGS[name])
+
+
+def parse_budget(text: str) -> PointBudget:
+    """A named budget (:data:`BUDGET_SETTINGS`) or ``MODE:key=value,...`` with the fields of
+    :class:`PointBudget` (``off:grid_step=2,detail_color=0.06``); :class:`PointWeaveError` otherwise."""
+    from ..errors import PointWeaveError
+
+    if text in BUDGET_SETTINGS:
+        return budget_setting(text)
+    mode, _, rest = text.partition(":")
+    if mode not in ("off", "merge", "confidence", "merge+confidence"):
+        raise PointWeaveError(f"unknown point budget {text!r}; valid: {', '.join(BUDGET_SETTINGS)}, or "
+                              "MODE:key=value,... (modes off, merge, confidence, merge+confidence)")
+    types = {f.name: f for f in dataclasses.fields(PointBudget)}
+    kw: dict = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if key not in types or key == "mode":
+            raise PointWeaveError(f"point budget {text!r}: unknown field {key!r}; fields: "
+                                  f"{', '.join(k for k in types if k != 'mode')}")
+        try:
+            kw[key] = (int(value) if key == "grid_step" else value.lower() == "true" if key == "in_training"
+                       else None if value.lower() == "none" else float(value))
+        except ValueError:
+            raise PointWeaveError(f"point budget {text!r}: {key}={value!r} is not a number") from None
+    return PointBudget(mode=mode, **kw)
 
 
 def _cells(uv: Tensor, stride: int) -> tuple[Tensor, Tensor]:
