@@ -35,16 +35,21 @@ eval_real() {  # #5/#7/#9: the paper's protocol on four real sets, with the base
   run eval_real "$PY" -m pipelines.cli eval "$DATA/middlebury_templeRing" "$DATA/middlebury_templeSparseRing" \
     "$DATA/fox" "$DATA/llff_fern" -o "$OUT/eval_real" --size 256x256 --max-entries 10 --overwrite "${ck[@]}"
 }
-procedural() {  # #5: 50 held-out procedural scenes (seeds never trained on), as the generator makes them
+procedural() {  # #5: 50 held-out procedural scenes (seeds never trained on), as the generator makes them;
+  # with the preset's default point budget and with every point (stride4: the model as trained)
   for size in 128 256; do
     run "procedural_${size}" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" --num 50 \
       --json "$OUT/procedural_${size}.json"
+    run "procedural_${size}_all" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" --num 50 \
+      --point-budget stride4 --json "$OUT/procedural_${size}_all.json"
   done
 }
 procedural_consistent() {  # the same scenes with one exposure per capture (targets' brightness predictable)
   for size in 128 256; do
     run "procedural_${size}_consistent" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" \
       --num 50 --photometric consistent --json "$OUT/procedural_${size}_consistent.json"
+    run "procedural_${size}_consistent_all" "$PY" scripts/eval_procedural.py "${ck[@]}" --size "${size}x${size}" \
+      --num 50 --photometric consistent --point-budget stride4 --json "$OUT/procedural_${size}_consistent_all.json"
   done
 }
 adapt_curve() {  # #9: held-out PSNR after 0/15/60/240 s of adaptation
@@ -82,8 +87,8 @@ extremes() {  # #7: NaN/inf count and PSNR across scale, FOV, anisotropy, roll, 
   run extremes "$PY" scripts/extremes_sweep.py -o "$OUT/extremes" "${ck[@]}"
 }
 
-lane1() { eval_real; procedural; adapt_curve; depth_quality; adapt_params; }
-lane2() { bench_model; consistency; procedural_consistent; budget; bench; extremes; bench_flythrough; }
+lane1() { budget; eval_real; procedural; adapt_curve; depth_quality; adapt_params; }
+lane2() { bench_model; consistency; procedural_consistent; bench; extremes; bench_flythrough; }
 
 [[ $# -gt 0 ]] || { sed -n '2,12p' "$0"; exit 2; }
 for name in "$@"; do
