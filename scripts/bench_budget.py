@@ -46,7 +46,7 @@ VARIANTS = [
     "stride8", "adaptive", "off:grid_step=2,detail_color=0.06", "off:grid_step=2,detail_color=0.15",
     "merge:merge_tolerance=0.05", "merge+confidence:merge_tolerance=0.05,min_confidence=0.15",
     # K as the dial (fixed K = 10 / 5), and adaptive K per pixel (render(k_min=...)) on the adaptive stride
-    "off@10", "off@5", "adaptive@10", "adaptive@20:10", "adaptive@20:5",
+    "off@15", "off@10", "off@5", "adaptive@15", "adaptive@12", "adaptive@10", "adaptive@20:10", "adaptive@20:5",
 ]
 
 
