@@ -472,13 +472,7 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
 
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
-                             seed=cfg.seed)
-    if cfg.point_budget is not None:
-        from pointweave.model.budget import parse_budget
-
-        model.cfg.point_budget = parse_budget(cfg.point_budget)  # raises naming the valid ones
-    if cfg.k_min is not None:
-        model.cfg.knn_k_min = cfg.k_min
+                             seed=cfg.seed, point_budget=cfg.point_budget, k_min=cfg.k_min)
     stages["load_model"] = time.perf_counter() - t0
     if cfg.adapt_seconds > 0:
         # the accuracy end of the dial: fine-tune on this scene's own photos first
@@ -631,9 +625,7 @@ def model_for_points(info, cfg: FlythroughConfig):
                               "no checkpoint given and the one the sidecar names is not here; pass --checkpoint")
     seed = int(info.extra.get("seed", cfg.seed))
     model, model_info = load_model(preset, checkpoint, device=resolve_device(cfg.device), allow_untrained=untrained,
-                                   seed=seed)
-    if cfg.k_min is not None:
-        model.cfg.knn_k_min = cfg.k_min
+                                   seed=seed, k_min=cfg.k_min)
     if (model.cfg.point_dim, model.cfg.rank) != (info.point_dim, info.rank):
         raise PlyError(f"the points have C={info.point_dim}, R={info.rank} but the model has C={model.cfg.point_dim}, "
                        f"R={model.cfg.rank}; use the checkpoint they were exported with")

@@ -243,9 +243,9 @@ class ModelConfig:
 #: Each preset's default point budget (what ``ModelConfig.point_budget = None`` resolves to).
 #: ``paper`` keeps every point, as the paper does. ``cpu`` uses the adaptive stride, by measurement
 #: (``scripts/bench_budget.py``, shipped weights, 256², 10 neighbour triplets per real set): it keeps
-#: 44 / 49 / 64 % of the points on temple / fox / fern for +0.05 / +0.14 / −0.07 dB, while the merge
-#: (tolerance 0.05) kept 78 / 95 / 80 % (the weights' depths disagree across views) and plain stride 8
-#: lost up to 0.36 dB (fern). Render time hardly moves with M either way (its per-pixel work is set by
+#: 44 / 49 / 64 % of the points on temple / fox / fern for +0.04 / +0.05 / −0.02 dB, while the merge
+#: (tolerance 0.05) keeps 74 / 96 / 75 % (the weights' depths disagree across views) and plain stride 8
+#: loses 0.36 dB on fern. Render time hardly moves with M either way (its per-pixel work is set by
 #: K); what the budget saves is the point set itself: memory, PLY size, the KNN build.
 POINT_BUDGETS: dict[str, PointBudget] = {
     "paper": PointBudget(mode="off"),

@@ -63,7 +63,7 @@ def _warn_untrained(preset: str) -> None:
 
 def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None = None,
                device: str | torch.device = "cpu", allow_untrained: bool = False,
-               seed: int = 0):
+               seed: int = 0, point_budget: str | None = None, k_min: int | None = None):
     """A PointWeave in eval mode on ``device``, and its :class:`ModelInfo`.
 
     Args:
@@ -72,6 +72,9 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             ``pointweave/weights/<preset>.pt``.
         allow_untrained: with no checkpoint given, build random weights (seeded with ``seed``, so
             runs are reproducible) instead of the shipped ones (``--untrained``); warns once.
+        point_budget: inference option: a budget for :func:`~pointweave.model.budget.parse_budget`
+            (``--point-budget``) in place of the preset's default; None keeps it.
+        k_min: inference option: adaptive K per pixel (``--k-min``; 0 turns a preset's off); None keeps it.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -94,6 +97,7 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             torch.manual_seed(seed)
             model = PointWeave(cfg)
         _warn_untrained(name)
+        _set_inference_options(model, point_budget, k_min)
         return model.to(device).eval(), ModelInfo(name, None, False, cfg)
 
     payload = load_checkpoint(checkpoint, expected_preset=preset, map_location="cpu")
@@ -108,4 +112,15 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
     except RuntimeError as err:
         first = str(err).strip().splitlines()[0][:160]
         raise CheckpointError(f"{checkpoint}: weights do not fit preset {payload['preset']!r} ({first})") from None
+    _set_inference_options(model, point_budget, k_min)
     return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg)
+
+
+def _set_inference_options(model, point_budget: str | None, k_min: int | None) -> None:
+    """The render-time choices a command line may override; neither is a property of the weights."""
+    if point_budget is not None:
+        from .model.budget import parse_budget
+
+        model.cfg.point_budget = parse_budget(point_budget)  # raises naming the valid ones
+    if k_min is not None:
+        model.cfg.knn_k_min = k_min

@@ -21,7 +21,6 @@ from ingest.procedural import ProceduralConfig
 from pipelines.baselines import forward_splat, nearest_view
 from pipelines.data import ProceduralDataset, collate
 from pipelines.metrics import psnr
-from pointweave.model.budget import parse_budget
 from pointweave.pretrained import load_model
 
 
@@ -41,9 +40,8 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
     w, h = (int(v) for v in args.size.lower().split("x"))
-    model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained)
-    if args.point_budget:
-        model.cfg.point_budget = parse_budget(args.point_budget)
+    model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained,
+                             point_budget=args.point_budget)
     cfg = ProceduralConfig(size=(h, w), num_context=2, num_target=1)
     if args.photometric == "consistent":
         cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=0.0, white_balance_sigma=0.0)

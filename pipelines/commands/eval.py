@@ -56,13 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.index and len(args.inputs) != 1:
         raise PointWeaveError("--index describes one scene; pass exactly one input with it")
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
-                             seed=args.seed)
-    if args.point_budget is not None:
-        from pointweave.model.budget import parse_budget
-
-        model.cfg.point_budget = parse_budget(args.point_budget)
-    if args.k_min is not None:
-        model.cfg.knn_k_min = args.k_min
+                             seed=args.seed, point_budget=args.point_budget, k_min=args.k_min)
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "

@@ -58,9 +58,9 @@ BUDGET_SETTINGS: dict[str, PointBudget] = {
     "merge+conf": PointBudget(mode="merge+confidence"),
     # stride 8 where a 2 x 2 block of cells is uniform in colour, stride 4 where it has detail. Colour,
     # not depth: the predicted depths vary by > 0.03 in log z inside almost every block of the phone
-    # and LLFF sets (fox / fern kept 98-99 % with a depth test), while the colour test alone kept
-    # 44 / 49 / 64 % of temple / fox / fern for +0.05 / +0.14 / -0.07 dB (scripts/bench_budget.py,
-    # 10 triplets, 256²; threshold 0.06 kept 50 / 63 / 78 %)
+    # and LLFF sets (fox / fern kept 98-99 % with a depth test), while the colour test alone keeps
+    # 44 / 49 / 64 % of temple / fox / fern for +0.04 / +0.05 / -0.02 dB (scripts/bench_budget.py,
+    # shipped weights, 10 triplets, 256²; threshold 0.06 keeps 50 / 63 / 78 %)
     "adaptive": PointBudget(mode="off", grid_step=2, detail_color=0.1),
 }
 

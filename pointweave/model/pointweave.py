@@ -298,10 +298,10 @@ class PointWeave(nn.Module):
                     rays_ = (origins[:, s0:s1], dirs[:, s0:s1], ex[:, s0:s1], ey[:, s0:s1])
                     if k_min is None:
                         res = self.attention(*rays_, idx, valid, points.positions, points.dirs, table)
-                        levels = torch.full((s1 - s0,), K, dtype=torch.long, device=dev)
                     else:
                         levels = _k_levels(uv, idx, valid, pix[s0:s1], radius2, int(k_min), K)
                         res = self._attend_grouped(rays_, idx, valid, levels, points, table)
+                        parts["slots"].append(levels)
                 with timer("retrieval"):
                     x = origins[:, s0:s1] + res.depth.unsqueeze(-1) * dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
                     wmap = retrieve_context(x, points.images, points.cameras, log_depths, views,
@@ -312,20 +312,23 @@ class PointWeave(nn.Module):
                 parts["cues"].append(torch.stack([res.depth, res.mass, res.entropy, res.gap, res.perp], -1))
                 parts["w"].append(wmap)
                 parts["count"].append(res.count)
-                parts["slots"].append(levels)
             z = torch.cat(parts["z"], 1).reshape(B, H, W, C).permute(0, 3, 1, 2)
             cues = torch.cat(parts["cues"], 1).reshape(B, H, W, NUM_CUES).permute(0, 3, 1, 2)
             wmap = torch.cat(parts["w"], 1).reshape(B, H, W, -1).permute(0, 3, 1, 2)
             count = torch.cat(parts["count"], 1).reshape(B, H, W)
-            slots = torch.cat(parts["slots"]).reshape(1, 1, H, W)  # the K each pixel attended over
             with timer("decoder"):
                 # Z̃ = [Z, cues]; the depth cue enters as log d̂ (bounded, a shift under rescaling)
                 # the entropy over K + 1 slots grows like log(K + 1): the decoder sees it rescaled to the
                 # preset's K (an identity at that K), so K stays a render-time dial. Measured on fern / fox
                 # (3 triplets, 256², shipped weights): raw entropy at K = 10 lost 1.2 / 2.2 dB against
                 # K = 20, rescaled 0.0 / 0.2 dB
-                scale = torch.where(slots == cfg.knn_k, 1.0, math.log(cfg.knn_k + 1) / torch.log(slots.float() + 1))
-                entropy = cues[:, 2:3] * scale
+                entropy = cues[:, 2:3]
+                if k_min is not None:  # per pixel: the K each pixel attended over
+                    slots = torch.cat(parts["slots"]).reshape(1, 1, H, W)
+                    entropy = entropy * torch.where(slots == cfg.knn_k, 1.0,
+                                                    math.log(cfg.knn_k + 1) / torch.log(slots.float() + 1))
+                elif K != cfg.knn_k:
+                    entropy = entropy * (math.log(cfg.knn_k + 1) / math.log(K + 1))
                 dec_cues = torch.cat([torch.log(cues[:, :1].clamp_min(1e-6)), cues[:, 1:2], entropy, cues[:, 3:]],
                                      dim=1)
                 rgb = self.decoder(torch.cat([z, dec_cues], dim=1), wmap)
