@@ -1,13 +1,19 @@
-"""Fly-through: photos / video / Scene → context views → encode once → trajectory → MP4.
+"""Fly-through: photos / video / Scene → trajectory → per-frame context → render → MP4 or PNG frames.
 
 Stages (each timed; the summary is printed and written beside the video):
 
     ingest      photos or a video → Scene folder (pycolmap), or a dataset through its importer;
                 skipped for a Scene folder, reused when ``<video>_scene/`` already holds it
-    encode      choose V context views, normalize (LagerNVS), ``PointWeave.encode`` once
-    trajectory  auto / interpolate / orbit / spiral through the Scene's cameras, or a file
-    render      ``PointWeave.render`` of every frame from the same PointSet (never re-encoded)
-    video       H.264 yuv420p MP4 streamed frame by frame (memory flat for any length)
+    trajectory  auto (:mod:`pipelines.auto_path`: a path that stays where the photos are) /
+                interpolate / orbit / spiral through the Scene's cameras, or a file; its support
+                (:mod:`pipelines.support`) is written as ``_support.png`` and into ``_cameras.json``
+    encode      per frame, the V views that serve that camera (:mod:`pipelines.context_choice`),
+                each distinct set encoded once into an LRU cache; ``--fixed-context`` encodes one
+                set for the whole video (the fastest, the old behaviour)
+    render      ``PointWeave.render`` of every frame from its set(s), cross-faded round a switch
+                (:mod:`pipelines.context_render`)
+    video       H.264 yuv420p MP4 streamed frame by frame (memory flat for any length), or one PNG
+                per frame (``--output-format images``)
 
 Everything is in the normalized frame; the cameras JSON is written in the input world.
 Outputs are written under temporary names and renamed at the end (Ctrl-C leaves nothing).
@@ -19,6 +25,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,6 +42,10 @@ from pointweave.normalize import Similarity
 from pointweave.scene import SCENE_FILE, Scene
 from pointweave.views import fit_intrinsics as views_fit_intrinsics
 
+from .context_choice import DEFAULT_MARGIN, PointSetCache, plan_context, scene_depth
+from .context_render import ContextRenderer, fixed_plan
+from .frame_sinks import OUTPUT_FORMATS, open_sink, stream_frames
+from .support import capture_geometry, frame_support, save_support_png
 from .trajectories import (
     CameraPathError,
     classify_layout,
@@ -59,10 +70,10 @@ __all__ = [
     "scene_cameras",
     "trajectory_cameras",
     "working_size",
-    "write_video",
 ]
 
 TRAJECTORY_KINDS = ("auto", "interpolate", "orbit", "spiral")
+PER_FRAME_CONTEXT = 2  # views per set with per-frame context: the model is trained on 2 (measured: see README)
 ENCODE_LONG_SIDE = 256  # the paper's working size; encoding cost grows with the pixel count
 SIZE_MULTIPLE = 8  # stride 4, and even 1/4-resolution grids for the backbone's 2x2 windows
 MAX_KEYS = 12  # interpolating more keys than this makes a jittery path on dense captures
@@ -86,7 +97,14 @@ class FlythroughConfig:
         encode_size: ``(H, W)`` the context views are encoded at; default: ``size`` scaled to a
             long side of at most 256 (multiples of 8), else the first context view's size capped
             at a long side of 256.
-        context: number of context views (2-8); default :func:`default_context_count`.
+        context: views per context set (2-8); default :data:`PER_FRAME_CONTEXT` with per-frame
+            context, :func:`default_context_count` with ``fixed_context``.
+        fixed_context: encode one set of views (chosen to cover the Scene) for the whole video
+            instead of the views that serve each frame: one encode, the fastest, but frames far
+            from those views are worse.
+        blend: width of the cross-fade round a context switch, in capture spacings of camera
+            motion (0: switch hard).
+        output_format: ``mp4`` (H.264) or ``images`` (a folder of PNG frames).
         K: candidates per ray (default: the preset's).
         chunk: target pixels per render chunk (default: from ``memory_budget_mb``).
         memory_budget_mb: what the per-pixel render stages may hold at once.
@@ -111,6 +129,9 @@ class FlythroughConfig:
     size: tuple[int, int] | None = None
     encode_size: tuple[int, int] | None = None
     context: int | None = None
+    fixed_context: bool = False
+    blend: float = DEFAULT_MARGIN
+    output_format: str = "mp4"
     K: int | None = None
     chunk: int | None = None
     memory_budget_mb: float = 1024.0
@@ -145,13 +166,17 @@ def parse_size(text: str) -> tuple[int, int]:
     return height, width
 
 
-def output_paths(video: str | os.PathLike) -> dict[str, Path]:
-    """The files a fly-through writes beside ``out.mp4``."""
+def output_paths(video: str | os.PathLike, output_format: str = "mp4") -> dict[str, Path]:
+    """The files a fly-through writes: ``out.mp4`` (or, for ``images``, the folder ``out/`` of PNG
+    frames; an ``.mp4`` suffix given with ``images`` is dropped) and its side files beside it."""
     video = Path(video)
-    stem = video.with_suffix("")
+    stem = video.with_suffix("") if video.suffix.lower() == ".mp4" or output_format == "mp4" else video
+    if output_format == "images":
+        video = stem
     return {"video": video, "contact": stem.with_name(stem.name + "_contact.png"),
             "cameras": stem.with_name(stem.name + "_cameras.json"),
-            "timings": stem.with_name(stem.name + "_timings.json")}
+            "timings": stem.with_name(stem.name + "_timings.json"),
+            "support": stem.with_name(stem.name + "_support.png")}
 
 
 def check_outputs(paths: list[Path], overwrite: bool) -> None:
@@ -258,20 +283,22 @@ def trajectory_cameras(spec: str, key_w2c: Tensor, key_K: Tensor, frames: int, s
     if spec in TRAJECTORY_KINDS:
         if frames < 2:
             raise FlythroughError(f"--frames must be at least 2, got {frames}")
-        kind = classify_layout(key_w2c) if spec == "auto" and len(key_w2c) >= 3 else spec
-        kind = {"auto": "interpolate", "walk": "interpolate", "object": "orbit", "forward": "spiral"}.get(kind, kind)
         try:
-            if kind == "orbit":
+            if spec == "auto":
+                from .auto_path import auto_path
+
+                w2c, K, kind, _ = auto_path(key_w2c, key_K, frames)
+                spec = f"auto:{kind}"
+            elif spec == "orbit":
                 w2c, K = orbit(key_w2c, key_K, frames)
-            elif kind == "spiral":
+            elif spec == "spiral":
                 w2c, K = spiral(key_w2c, key_K, frames, near=near, far=far)
             else:
                 keys = _subsample_keys(len(key_w2c), frames)
                 w2c, K = interpolate(key_w2c[keys], key_K[keys], frames)
         except ValueError as err:
-            raise FlythroughError(f"cannot build a {kind} trajectory from these cameras ({err}); "
+            raise FlythroughError(f"cannot build a {spec} trajectory from these cameras ({err}); "
                                   "try --trajectory interpolate") from None
-        spec = kind if spec == kind else f"{spec}:{kind}"
         out_size = size
     else:
         w2c, K, out_size = read_trajectory_file(spec, file_size, similarity)
@@ -309,46 +336,6 @@ def render_frames(model, points, w2c: Tensor, K: Tensor, size: tuple[int, int], 
         with torch.inference_mode():
             out = model.render(points, cams, K=knn_k, chunk=chunk, timings=timings)
         yield out.image[0, 0].clamp(0.0, 1.0).cpu()
-
-
-def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="frame", disable=not enabled, file=sys.stderr, dynamic_ncols=True,
-                smoothing=0.1)
-
-
-def write_video(frames: Iterator[Tensor], total: int, video: Path, fps: float, crf: int, overwrite: bool,
-                contact_count: int, progress: bool, stage: dict[str, float]) -> list[np.ndarray]:
-    """Stream ``frames`` into ``video``; returns the contact-sheet frames (uint8 ``(H, W, 3)``).
-
-    ``stage`` gets ``render`` (time waiting for frames) and ``video`` (time in the encoder).
-    """
-    from .video import VideoWriter, to_uint8_hwc
-
-    wanted = set(np.unique(np.round(np.linspace(0, total - 1, max(1, min(contact_count, total)))).astype(int)))
-    kept: list[np.ndarray] = []
-    bar = _progress(total, "render", progress)
-    try:
-        with VideoWriter(video, fps=fps, crf=crf, overwrite=overwrite) as writer:
-            it = iter(frames)
-            for i in range(total):
-                t0 = time.perf_counter()
-                frame = next(it)
-                t1 = time.perf_counter()
-                image = to_uint8_hwc(frame)
-                writer.write(image)
-                t2 = time.perf_counter()
-                stage["render"] = stage.get("render", 0.0) + t1 - t0
-                stage["video"] = stage.get("video", 0.0) + t2 - t1
-                if i in wanted:
-                    kept.append(image)
-                bar.update(1)
-            t0 = time.perf_counter()
-        stage["video"] = stage.get("video", 0.0) + time.perf_counter() - t0  # ffmpeg's flush
-    finally:
-        bar.close()
-    return kept
 
 
 # ---------------------------------------------------------------------------------------- the job
@@ -440,10 +427,15 @@ def encode_size_for(cfg: FlythroughConfig, first_hw: tuple[int, int]) -> tuple[i
 
 @dataclass
 class Encoded:
-    """What the front half of a fly-through produced: one PointSet and how it was made."""
+    """What the front half of a fly-through produced: the Scene, the model and the path frame.
+
+    ``context`` are the views that define the path frame (``similarity``: world → that frame),
+    chosen to cover the Scene; ``points`` is their PointSet when it was encoded (fixed context, a PLY
+    export), else None (per-frame context encodes sets as the frames need them).
+    """
 
     scene: Scene
-    points: Any  # pointweave.model.PointSet, batch 1
+    points: Any  # pointweave.model.PointSet, batch 1, or None
     similarity: Similarity
     context: list[int]
     encode_size: tuple[int, int]
@@ -454,22 +446,28 @@ class Encoded:
     how: str
 
 
-def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
-                 stages: dict[str, float]) -> Encoded:
-    """Ingest if needed, load the model, choose and normalize context views, encode once."""
-    from ingest.select import select_context
-    from pointweave.pretrained import load_model
-    from pointweave.views import prepare_views
-
-    device = resolve_device(cfg.device)
+def check_options(cfg: FlythroughConfig) -> None:
+    """One-line errors for options that cannot work, before any slow stage."""
     if cfg.context is not None and not 2 <= cfg.context <= 8:
         raise FlythroughError(f"--context must be 2-8, got {cfg.context}")
+    if cfg.output_format not in OUTPUT_FORMATS:
+        raise FlythroughError(f"--output-format must be one of {', '.join(OUTPUT_FORMATS)}, got {cfg.output_format!r}")
+    if not (np.isfinite(cfg.blend) and cfg.blend >= 0):
+        raise FlythroughError(f"--blend must be a number of capture spacings >= 0, got {cfg.blend}")
+
+
+def prepare_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
+                  stages: dict[str, float]) -> tuple[Scene, Any, Any, str]:
+    """Ingest if needed, load (and optionally adapt) the model: ``(scene, model, info, how)``."""
+    from pointweave.pretrained import load_model
+
+    device = resolve_device(cfg.device)
+    check_options(cfg)
     scene, stages["ingest"], how = resolve_scene(source, scene_dir, cfg.reingest, cfg.progress, cfg.ingest_options)
     if len(scene) < 2:
         raise FlythroughError(f"{scene.path}: has {len(scene)} view; PointWeave needs at least 2")
     _say(cfg.progress, f"scene {scene.root}: {len(scene)} views ({how}"
          + (f" in {stages['ingest']:.1f} s)" if how == "ingested" else ")"))
-
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
                              seed=cfg.seed, point_budget=cfg.point_budget, k_min=cfg.k_min)
@@ -482,7 +480,18 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         adapt(model, scene, AdaptConfig(seconds=cfg.adapt_seconds, seed=cfg.seed), device=device,
               progress=cfg.progress)
         stages["adapt"] = time.perf_counter() - t0
+    return scene, model, info, how
 
+
+def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
+                 stages: dict[str, float], encode: bool = True) -> Encoded:
+    """Ingest if needed, load the model, choose the covering context set and its normalization
+    (the path frame) and, with ``encode``, encode it (``export-ply``, ``--fixed-context``, ``--ply``)."""
+    from ingest.select import select_context
+    from pointweave.normalize import normalize_poses
+    from pointweave.views import prepare_views
+
+    scene, model, info, how = prepare_input(source, cfg, scene_dir, stages)
     t0 = time.perf_counter()
     V = cfg.context or default_context_count(scene)
     if V > len(scene):
@@ -490,15 +499,24 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     context = select_context(scene, V)
     first = scene.views[context[0]]
     enc_size = encode_size_for(cfg, (first.height, first.width))
-    with torch.inference_mode():
-        ctx, _, sim = prepare_views(scene, context, size=enc_size)
-        points = model.encode(ctx.to(device))
-    stages["encode"] = time.perf_counter() - t0
-    _say(cfg.progress, f"encoded {V} context views ({', '.join(scene.views[i].name for i in context)}) at "
-         f"{enc_size[1]}x{enc_size[0]} into {points.num_points} points in {stages['encode']:.1f} s "
-         f"({'trained' if info.trained else 'UNTRAINED'} {info.preset} model)")
-    return Encoded(scene, points, sim, context, enc_size, model, info, float(ctx.near.min()),
-                   float(ctx.far.max()), how)
+    points = None
+    if encode:
+        with torch.inference_mode():
+            ctx, _, sim = prepare_views(scene, context, size=enc_size)
+            points = model.encode(ctx.to(resolve_device(cfg.device)))
+        near, far = float(ctx.near.min()), float(ctx.far.max())
+        stages["encode"] += time.perf_counter() - t0
+        _say(cfg.progress, f"encoded {V} context views ({', '.join(scene.views[i].name for i in context)}) at "
+             f"{enc_size[1]}x{enc_size[0]} into {points.num_points} points in {stages['encode']:.1f} s "
+             f"({'trained' if info.trained else 'UNTRAINED'} {info.preset} model)")
+    else:
+        w2c = torch.from_numpy(np.stack([scene.views[i].w2c for i in context]))
+        _, _, sim = normalize_poses(w2c, None, [scene.views[i].name for i in context])
+        nears = [v.near for v in scene.views if v.near is not None]
+        fars = [v.far for v in scene.views if v.far is not None]
+        near = min(nears) / sim.scale if nears else None
+        far = max(fars) / sim.scale if fars else None
+    return Encoded(scene, points, sim, context, enc_size, model, info, near, far, how)
 
 
 def save_points(enc: Encoded, path: str | os.PathLike, frame: str = "world", seed: int = 0,
@@ -514,26 +532,49 @@ def save_points(enc: Encoded, path: str | os.PathLike, frame: str = "world", see
                            "encode_size": list(enc.encode_size)}, overwrite=overwrite)
 
 
+def render_settings(model, device_type: str, out_size: tuple[int, int], cfg: FlythroughConfig) -> tuple[int, int]:
+    """``(K, chunk)`` of a fly-through's renders."""
+    knn_k = cfg.K or model.cfg.knn_k
+    preset_chunk = model.cfg.render_chunk
+    if device_type == "cuda":  # the GPU preset chunk, where the model has one
+        preset_chunk = getattr(model.cfg, "render_chunk_gpu", preset_chunk)
+    return knn_k, cfg.chunk or choose_chunk(*out_size, knn_k, cfg.memory_budget_mb, preset_chunk)
+
+
 def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor, out_size: tuple[int, int],
                    video: Path, cfg: FlythroughConfig, stages: dict[str, float]) -> dict[str, Any]:
-    """Render every camera from ``points`` into ``video``, then its contact sheet and cameras JSON."""
+    """Render every camera from one PointSet into ``video``, then its contact sheet and cameras JSON
+    (``pointweave render``: points without their photos)."""
     from .trajectories import save_cameras_json
     from .video import save_contact_sheet
 
-    paths = output_paths(video)
-    H, W = out_size
-    knn_k = cfg.K or model.cfg.knn_k
-    preset_chunk = model.cfg.render_chunk
-    if points.device.type == "cuda":  # the GPU preset chunk, where the model has one
-        preset_chunk = getattr(model.cfg, "render_chunk_gpu", preset_chunk)
-    chunk = cfg.chunk or choose_chunk(H, W, knn_k, cfg.memory_budget_mb, preset_chunk)
+    paths = output_paths(video, cfg.output_format)
+    knn_k, chunk = render_settings(model, points.device.type, out_size, cfg)
     model_timings: dict[str, float] = {}
     frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings)
-    kept = write_video(frames, w2c.shape[0], video, cfg.fps, cfg.crf, cfg.overwrite, cfg.contact_frames,
-                       cfg.progress, stages)
+    sink = open_sink(paths["video"], cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
+    kept, _ = stream_frames(frames, w2c.shape[0], sink, cfg.contact_frames, cfg.progress, stages)
     save_contact_sheet(paths["contact"], kept, cols=min(4, len(kept)), overwrite=True)
     save_cameras_json(paths["cameras"], w2c, K, out_size, similarity=similarity)
     return {"K": knn_k, "chunk": chunk, "model_render_stages_s": model_timings}
+
+
+def nearest_photo_sheet(path: Path, scene: Scene, kept: list[np.ndarray], indices: list[int],
+                        nearest: np.ndarray, size: tuple[int, int]) -> Path:
+    """Contact sheet of frames, each above the capture photo nearest to its camera (same size), so
+    a reader sees at once whether the video looks like its photos."""
+    from pointweave.views import fit_image
+
+    from .video import save_contact_sheet
+
+    cells = []
+    for frame, f in zip(kept, indices, strict=True):
+        view = scene.views[int(nearest[f])]
+        photo, _ = fit_image(scene.load_image(int(nearest[f])), view.K, *size)
+        photo8 = (np.clip(photo, 0, 1) * 255 + 0.5).astype(np.uint8)
+        gap = np.full((2, size[1], 3), 255, np.uint8)
+        cells.append(np.concatenate([frame[: size[0], : size[1]], gap, photo8], axis=0))
+    return save_contact_sheet(path, cells, cols=min(4, len(cells)), overwrite=True)
 
 
 def finish_summary(summary: dict, stages: dict[str, float], t_start: float, timings_path: Path,
@@ -543,7 +584,8 @@ def finish_summary(summary: dict, stages: dict[str, float], t_start: float, timi
     stages["other"] = max(0.0, total - sum(v for k, v in stages.items() if k != "other"))
     num = summary["frames"]
     summary.update({"stages_s": stages, "total_s": total, "render_ms_per_frame": 1000.0 * stages["render"] / num,
-                    "video_ms_per_frame": 1000.0 * stages["video"] / num})
+                    "video_ms_per_frame": 1000.0 * stages["video"] / num,
+                    "encode_and_render_ms_per_frame": 1000.0 * (stages["render"] + stages["encode"]) / num})
     with atomic_file(timings_path, overwrite=True) as tmp:
         tmp.write_text(json.dumps(summary, indent=1, default=str))
     if progress:
@@ -555,16 +597,15 @@ def new_stages() -> dict[str, float]:
     return {"ingest": 0.0, "load_model": 0.0, "encode": 0.0, "trajectory": 0.0, "render": 0.0, "video": 0.0}
 
 
-def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: FlythroughConfig) -> dict:
-    """The whole fly-through (see the module docstring). Returns the summary written to
-    ``<video>_timings.json``: stage seconds, sizes, context views, trajectory, model."""
-    t_start = time.perf_counter()
-    paths = output_paths(output)
-    video = paths["video"]
-    if video.suffix.lower() != ".mp4":
-        raise FlythroughError(f"{video}: the output must be an .mp4 file")
+def _check_request(output: str | os.PathLike, cfg: FlythroughConfig, with_ply: bool) -> dict[str, Path]:
+    """Outputs and the trajectory option checked before any slow stage; returns the output paths."""
+    check_options(cfg)
+    paths = output_paths(output, cfg.output_format)
+    if cfg.output_format == "mp4" and paths["video"].suffix.lower() != ".mp4":
+        raise FlythroughError(f"{paths['video']}: the output must be an .mp4 file (or pass --output-format images "
+                              "for a folder of PNG frames)")
     to_check = list(paths.values())
-    if cfg.ply:
+    if with_ply and cfg.ply:
         from pointweave.ply import sidecar_paths
 
         to_check += [Path(cfg.ply), *sidecar_paths(cfg.ply)]
@@ -574,18 +615,115 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
                               "or a camera_path.json / cameras.json file")
     if cfg.trajectory not in TRAJECTORY_KINDS:  # fail before the slow stages, not after them
         read_trajectory_file(cfg.trajectory, cfg.size, Similarity.identity())
+    return paths
+
+
+def context_plan(enc: Encoded, w2c: Tensor, key_w2c: Tensor, cfg: FlythroughConfig):
+    """The per-frame (or fixed) context plan of the path ``w2c (F, 4, 4)`` (path frame)."""
+    if cfg.fixed_context:
+        return fixed_plan(enc.context, w2c.shape[0])
+    V = cfg.context or min(PER_FRAME_CONTEXT, len(enc.scene))
+    if V > len(enc.scene):
+        raise FlythroughError(f"{enc.scene.path}: --context {V} but the Scene has only {len(enc.scene)} views")
+    scale = enc.similarity.scale
+    near = np.array([np.nan if v.near is None else v.near / scale for v in enc.scene.views])
+    far = np.array([np.nan if v.far is None else v.far / scale for v in enc.scene.views])
+    depth = scene_depth(key_w2c, near, far)
+    return plan_context(w2c, key_w2c, V, depth=depth, margin_spacings=cfg.blend)
+
+
+def _announce_estimate(renderer: ContextRenderer, plan, w2c: Tensor, K: Tensor, out_size: tuple[int, int],
+                       cfg: FlythroughConfig) -> tuple[Tensor, dict]:
+    """Render the first frame as a probe and print what the whole video will take, before it starts."""
+    t0 = time.perf_counter()
+    enc0 = renderer.encode_s
+    first = next(renderer.frames(w2c[:1], K[:1], out_size, plan_frames=plan.frames[:1]))
+    probe_s = time.perf_counter() - t0
+    encode_s = renderer.encode_s - enc0
+    parts0 = len(plan.frames[0].parts)
+    render_part = max(probe_s - encode_s, 1e-6) / parts0
+    encodes_done = renderer.cache.encoded
+    per_encode = encode_s / max(encodes_done, 1)
+    parts = sum(len(f.parts) for f in plan.frames)
+    estimate = render_part * parts + per_encode * max(0, plan.distinct_sets - encodes_done)
+    info = {"probe_s": probe_s, "render_s_per_set_frame": render_part, "encode_s_per_set": per_encode,
+            "estimate_s": estimate}
+    _say(cfg.progress, f"{w2c.shape[0]} frames at {out_size[1]}x{out_size[0]} from {plan.distinct_sets} context "
+         f"set(s) of {plan.num_views} views ({plan.blended_frames} cross-faded frames): about {estimate:.0f} s "
+         f"(probe: {1000 * render_part:.0f} ms per render, {per_encode:.2f} s per encode)")
+    return first, info
+
+
+def frame_step_summary(steps: list[float], plan) -> dict:
+    """Largest consecutive-frame change (mean absolute difference, [0, 1]) at the frames where the
+    heaviest context set changes versus everywhere else: a switch that pops shows as the larger."""
+    switches = set(plan.switches())
+    at = [s for i, s in enumerate(steps, start=1) if i in switches]
+    rest = [s for i, s in enumerate(steps, start=1) if i not in switches]
+    return {"switch_frames": sorted(switches), "max_at_switch": max(at) if at else None,
+            "max_elsewhere": max(rest) if rest else None, "mean": float(np.mean(steps)) if steps else None,
+            "per_frame": [round(s, 5) for s in steps]}
+
+
+def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: FlythroughConfig) -> dict:
+    """The whole fly-through (see the module docstring). Returns the summary written to
+    ``<video>_timings.json``: stage seconds, sizes, context sets and cache, support, trajectory, model."""
+    from .trajectories import save_cameras_json
+
+    t_start = time.perf_counter()
+    paths = _check_request(output, cfg, with_ply=True)
     stages = new_stages()
+    video = paths["video"]
     scene_dir = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")
-    enc = encode_input(source, cfg, scene_dir, stages)
+    enc = encode_input(source, cfg, scene_dir, stages, encode=cfg.fixed_context or bool(cfg.ply))
 
     t0 = time.perf_counter()
     out_size = cfg.size or enc.encode_size
     key_w2c, key_K = scene_cameras(enc.scene, enc.similarity, out_size)
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 enc.similarity, near=enc.near, far=enc.far, file_size=cfg.size)
+    capture = capture_geometry(key_w2c)
+    support = frame_support(w2c, capture)
+    if kind.startswith("file:") and not support.supported:
+        warnings.warn(f"{cfg.trajectory}: the path leaves the photos' support (p95 "
+                      f"{support.p95_distance_spacings:.1f} capture spacings from the nearest photo, "
+                      f"{support.p95_angle_deg:.0f} deg from its view; bounds 1.5 and 30): expect frames no photo saw; "
+                      f"see {paths['support'].name}", stacklevel=2)
+    plan = context_plan(enc, w2c, key_w2c, cfg)
     stages["trajectory"] = time.perf_counter() - t0
 
-    render_info = render_outputs(enc.model, enc.points, enc.similarity, w2c, K, out_size, video, cfg, stages)
+    device = resolve_device(cfg.device)
+    knn_k, chunk = render_settings(enc.model, torch.device(device).type, out_size, cfg)
+    cache = PointSetCache(cfg.memory_budget_mb * 2**20)
+    preset = {frozenset(enc.context): (enc.points, enc.similarity)} if enc.points is not None else None
+    renderer = ContextRenderer(enc.model, enc.scene, plan, enc.similarity, enc.encode_size, cache, knn_k=knn_k,
+                               chunk=chunk, device=device, preset_points=preset)
+    t0 = time.perf_counter()
+    first, estimate = _announce_estimate(renderer, plan, w2c, K, out_size, cfg)
+    probe_s = time.perf_counter() - t0
+
+    steps: list[float] = []  # mean |frame - previous frame|: popping shows as a peak at a switch
+
+    def frames():
+        previous = first
+        yield first
+        for frame in renderer.frames(w2c[1:], K[1:], out_size, plan_frames=plan.frames[1:]):
+            steps.append(float((frame - previous).abs().mean()))
+            previous = frame
+            yield frame
+
+    sink = open_sink(video, cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
+    kept, kept_idx = stream_frames(frames(), w2c.shape[0], sink, cfg.contact_frames, cfg.progress, stages)
+    # the encodes happen inside the frame loop (on first use of a set): book them as encode time
+    stages["render"] = max(0.0, stages["render"] + probe_s - renderer.encode_s)
+    stages["encode"] += renderer.encode_s
+    nearest_photo_sheet(paths["contact"], enc.scene, kept, kept_idx, support.nearest, out_size)
+    save_support_png(paths["support"], capture, w2c, support)
+    per_camera = [{"support": row, "context": [{"views": [enc.scene.views[i].name for i in plan.orders[key]],
+                                                "weight": round(float(weight), 4)} for key, weight in f.parts]}
+                  for row, f in zip(support.per_frame([v.name for v in enc.scene.views]), plan.frames, strict=True)]
+    save_cameras_json(paths["cameras"], w2c, K, out_size, similarity=enc.similarity, per_camera=per_camera,
+                      meta={"support": support.summary(), "trajectory": kind})
     if cfg.ply:
         t0 = time.perf_counter()
         save_points(enc, cfg.ply, seed=cfg.seed, overwrite=True)
@@ -593,10 +731,15 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     scene = enc.scene
     summary = {
         "input": str(source), "scene": str(Path(scene.root)), "scene_source": enc.how, "views_in_scene": len(scene),
+        "context": {"mode": "fixed" if cfg.fixed_context else "per-frame", "views_per_set": plan.num_views,
+                    "distinct_sets": plan.distinct_sets, "blended_frames": plan.blended_frames,
+                    "switches": len(plan.switches()), **cache.stats()},
         "context_views": enc.context, "context_names": [scene.views[i].name for i in enc.context],
         "encode_size": list(enc.encode_size), "video_size": list(out_size), "frames": int(w2c.shape[0]),
-        "fps": cfg.fps, "trajectory": kind, "points": int(enc.points.num_points), "model": enc.info.to_dict(),
-        "device": cfg.device, **render_info,
+        "fps": cfg.fps, "trajectory": kind, "support": support.summary(), "estimate": estimate,
+        "frame_steps": frame_step_summary(steps, plan),
+        "points": int(enc.points.num_points) if enc.points is not None else None, "model": enc.info.to_dict(),
+        "device": cfg.device, "K": knn_k, "chunk": chunk, "model_render_stages_s": renderer.model_timings,
         "outputs": {k: str(v) for k, v in paths.items()} | ({"ply": str(cfg.ply)} if cfg.ply else {}),
         "config": {k: v for k, v in asdict(cfg).items() if k != "ingest_options"},
     }
@@ -642,16 +785,8 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
     from pointweave.ply import load_ply
 
     t_start = time.perf_counter()
-    paths = output_paths(output)
+    paths = _check_request(output, cfg, with_ply=False)
     video = paths["video"]
-    if video.suffix.lower() != ".mp4":
-        raise FlythroughError(f"{video}: the output must be an .mp4 file")
-    check_outputs(list(paths.values()), cfg.overwrite)
-    if cfg.trajectory not in TRAJECTORY_KINDS and Path(cfg.trajectory).suffix.lower() != ".json":
-        raise FlythroughError(f"unknown trajectory {cfg.trajectory!r}: use one of {', '.join(TRAJECTORY_KINDS)} "
-                              "or a camera_path.json / cameras.json file")
-    if cfg.trajectory not in TRAJECTORY_KINDS:
-        read_trajectory_file(cfg.trajectory, cfg.size, Similarity.identity())
     stages = new_stages()
     t0 = time.perf_counter()
     device = resolve_device(cfg.device)

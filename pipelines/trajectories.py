@@ -522,13 +522,16 @@ def save_camera_path(path: str | os.PathLike, w2c, K, size: tuple[int, int], fps
 
 
 def save_cameras_json(path: str | os.PathLike, w2c, K, size: tuple[int, int],
-                      similarity: Similarity | None = None) -> Path:
+                      similarity: Similarity | None = None, per_camera: list[dict] | None = None,
+                      meta: dict | None = None) -> Path:
     """Write a camera list (OpenCV w2c, pixel K) atomically.
 
     Cameras are given in the normalized frame; with ``similarity`` they are written in the
     input world (``frame: "world"``), else as they are (``frame: "normalized"``). ``size`` is
     ``(H, W)``. Format: ``{"schema": "pointweave.cameras", "version": 1, "frame", "height",
-    "width", "cameras": [{"w2c": 4x4, "K": 3x3}, ...]}``.
+    "width", "cameras": [{"w2c": 4x4, "K": 3x3}, ...]}``. ``per_camera`` entries (the fly-through's
+    support figures and context sets) are merged into each camera, ``meta`` into the top level;
+    :func:`load_cameras_json` ignores both.
     """
     height, width = size
     w2c_out, K = _to_world(w2c, similarity), _np(K)
@@ -537,6 +540,12 @@ def save_cameras_json(path: str | os.PathLike, w2c, K, size: tuple[int, int],
     data = {"schema": CAMERAS_SCHEMA, "version": 1, "frame": "normalized" if similarity is None else "world",
             "height": int(height), "width": int(width),
             "cameras": [{"w2c": M.tolist(), "K": Ki.tolist()} for M, Ki in zip(w2c_out, K, strict=True)]}
+    if per_camera is not None:
+        if len(per_camera) != len(data["cameras"]):
+            raise ValueError(f"per_camera has {len(per_camera)} entries for {len(data['cameras'])} cameras")
+        for entry, extra in zip(data["cameras"], per_camera, strict=True):
+            entry.update({k: v for k, v in extra.items() if k not in ("w2c", "K")})
+    data.update({k: v for k, v in (meta or {}).items() if k not in data})
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(data, indent=1))
     return Path(path)

@@ -3,7 +3,7 @@
 # contact sheet and featured points.
 #
 #   scripts/make_demo.sh                  # writes examples/demo_photos/ and out/demo*
-#   OUT=elsewhere FRAMES=120 SIZE=256x192 scripts/make_demo.sh   (the defaults keep it under 10 min on 2 CPU cores)
+#   OUT=elsewhere FRAMES=120 SIZE=320x240 scripts/make_demo.sh   (the defaults keep it under 10 min on 2 CPU cores)
 #
 # The shipped weights (pointweave/weights/cpu.pt) render it, or CHECKPOINT=path; only when neither
 # exists does the model run with seeded random weights (--untrained), and the script says so.
@@ -13,11 +13,11 @@ PY=${PY:-.venv/bin/python}
 OUT=${OUT:-out}
 PHOTOS=${PHOTOS:-examples/demo_photos}
 FRAMES=${FRAMES:-60}
-SIZE=${SIZE:-192x144}
+SIZE=${SIZE:-}  # empty: the photos' aspect at the encode size (256x192 for these 4:3 photos)
 FPS=${FPS:-24}
-# The photos follow an arc through a room: a spline through them stays where they looked
-# (auto would orbit the room and look at walls no photo saw).
-TRAJECTORY=${TRAJECTORY:-interpolate}
+# auto: the photos follow an arc through a room, so auto flies a smooth path through them (an orbit
+# only for captures all the way round); every frame is rendered from the photos nearest to it.
+TRAJECTORY=${TRAJECTORY:-auto}
 SEED=${SEED:-0}
 
 start=$(date +%s)
@@ -32,9 +32,12 @@ elif [[ ! -f pointweave/weights/cpu.pt ]]; then
   weights=(--untrained)
 fi
 
-echo "== 2/2 pointweave flythrough (pycolmap ingest, encode once, render $FRAMES frames at $SIZE)"
+size=()
+[[ -n "$SIZE" ]] && size=(--size "$SIZE")
+echo "== 2/2 pointweave flythrough (pycolmap ingest, per-frame context, $FRAMES frames${SIZE:+ at $SIZE})"
 "$PY" -m pipelines.cli flythrough "$PHOTOS" -o "$OUT/demo.mp4" --ply "$OUT/demo_points.ply" \
-  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" --size "$SIZE" --fps "$FPS" --trajectory "$TRAJECTORY" --overwrite "${weights[@]}"
+  --scene-dir "$OUT/demo_scene" --reingest --frames "$FRAMES" "${size[@]}" --fps "$FPS" --trajectory "$TRAJECTORY" \
+  --overwrite "${weights[@]}"
 
 "$PY" - "$OUT/demo.mp4" <<'PY'
 import sys
@@ -43,4 +46,5 @@ info = read_video_info(sys.argv[1])
 print(f"check: {sys.argv[1]}: {info['frames']} frames, {info['codec']}, {info['width']}x{info['height']} "
       f"at {info['fps']:g} fps")
 PY
-echo "done in $(( $(date +%s) - start )) s: $OUT/demo.mp4, $OUT/demo_contact.png, $OUT/demo_points.ply"
+echo "done in $(( $(date +%s) - start )) s: $OUT/demo.mp4, $OUT/demo_contact.png (frames above their nearest photo),"
+echo "  $OUT/demo_support.png, $OUT/demo_points.ply"

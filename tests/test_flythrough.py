@@ -57,7 +57,8 @@ def scene_dir(tmp_path_factory):
 def flythrough(scene_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
     rc = main(["flythrough", str(scene_dir), "-o", str(out / "fly.mp4"), "--frames", str(FRAMES), "--size", SIZE,
-               "--untrained", "--context", "2", "--ply", str(out / "points.ply"), "--quiet", "--fps", "12"])
+               "--untrained", "--context", "2", "--ply", str(out / "points.ply"), "--quiet", "--fps", "12",
+               "--fixed-context"])  # one set, so that `render --points` can reproduce it
     assert rc == 0
     return out
 
@@ -124,15 +125,15 @@ def test_existing_output_refused(flythrough, scene_dir, capsys):
 def test_interrupt_leaves_no_partial_video(scene_dir, tmp_path, monkeypatch):
     import pipelines.flythrough as fly
 
-    real = fly.render_frames
+    real = fly.ContextRenderer.frames
 
-    def interrupted(*args, **kwargs):
-        for i, frame in enumerate(real(*args, **kwargs)):
+    def interrupted(self, *args, **kwargs):
+        for i, frame in enumerate(real(self, *args, **kwargs)):
             if i == 2:
                 raise KeyboardInterrupt
             yield frame
 
-    monkeypatch.setattr(fly, "render_frames", interrupted)
+    monkeypatch.setattr(fly.ContextRenderer, "frames", interrupted)
     cfg = FlythroughConfig(frames=5, size=(32, 32), untrained=True, context=2, progress=False)
     with pytest.raises(KeyboardInterrupt):
         run_flythrough(scene_dir, tmp_path / "cut.mp4", cfg)

@@ -62,12 +62,24 @@ def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="a photo folder, a video file, a dataset folder or a Scene folder")
     group = parser.add_argument_group("scene")
     group.add_argument("--context", type=int, default=None, metavar="N",
-                       help="context views to encode (2-8; default: 4 around an object, 3 forward-facing)")
+                       help="views per context set (2-8; default: 2 per frame; with --fixed-context or for "
+                            "export-ply 4 around an object, 3 forward-facing)")
     group.add_argument("--encode-size", type=size_type, default=None, metavar="WxH",
                        help="size the context views are encoded at (default: long side 256)")
     group.add_argument("--scene-dir", default=None,
                        help="where an ingested Scene is written (default: <output stem>_scene beside the output)")
     group.add_argument("--reingest", action="store_true", help="ingest again even if --scene-dir holds this input")
+
+
+def add_context_arguments(parser: argparse.ArgumentParser) -> None:
+    """Per-frame context options (commands that render from photos, not from saved points)."""
+    group = parser.add_argument_group("per-frame context")
+    group.add_argument("--fixed-context", action="store_true",
+                       help="encode one set of views for the whole video (fastest; frames far from those "
+                            "views get worse) instead of the views that serve each frame")
+    group.add_argument("--blend", type=float, default=1.0, metavar="SPACINGS",
+                       help="cross-fade width round a change of context set, in capture spacings of camera "
+                            "motion (default 1; 0 switches hard, fastest)")
 
 
 def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 120) -> None:
@@ -82,6 +94,9 @@ def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 
     group.add_argument("--chunk", type=int, default=None, help="pixels per render chunk (default: from the budget)")
     group.add_argument("--memory-budget", type=float, default=1024.0, metavar="MB",
                        help="memory the per-pixel render stages may hold (default 1024 MB)")
+    group.add_argument("--output-format", choices=("mp4", "images"), default="mp4",
+                       help="mp4 (H.264, default) or images: one PNG per frame (frame_00000.png, ...) in the "
+                            "folder -o names")
     group.add_argument("--contact-frames", type=int, default=8, help="frames on the contact sheet (default 8)")
     group.add_argument("--crf", type=int, default=18, help="x264 quality, lower is better (default 18)")
 
@@ -97,6 +112,7 @@ def config_from_args(args: argparse.Namespace):
         "point_budget": "point_budget", "k_min": "k_min",
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
+        "fixed_context": "fixed_context", "output_format": "output_format", "blend": "blend",
     }
     kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
     kwargs["progress"] = not getattr(args, "quiet", False)
