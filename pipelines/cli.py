@@ -17,7 +17,7 @@ import threading
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
-COMMANDS = ("info", "ingest", "flythrough", "export-ply", "render", "train", "eval", "adapt", "bench")
+COMMANDS = ("info", "ingest", "flythrough", "view", "export-ply", "render", "train", "eval", "adapt", "bench")
 
 
 # Disk full, quota, read-only file system, no permission: the user's fix, not a bug to trace.
@@ -28,8 +28,15 @@ def _terminate(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad option is one line (which option, its range, the value), not the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pointweave",
         description="PointWeave: feed-forward novel-view synthesis from posed photos.",
     )

@@ -11,6 +11,7 @@ one-set plan whose set is the path's own frame (the mapping is then the identity
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Iterator
 
 import torch
@@ -22,7 +23,20 @@ from pointweave.scene import Scene
 
 from .context_choice import ContextPlan, FrameContext, PointSetCache
 
-__all__ = ["ContextRenderer", "fixed_plan"]
+__all__ = ["ContextRenderer", "clamp_k", "fixed_plan"]
+
+
+def clamp_k(knn_k: int | None, num_points: int, warned: set | None = None) -> int | None:
+    """``knn_k`` limited to the points there are (asking for more only costs time); warns once per
+    ``warned`` set."""
+    if knn_k is None or knn_k <= num_points:
+        return knn_k
+    if warned is None or knn_k not in warned:
+        warnings.warn(f"--K {knn_k} is more than the {num_points} points of this context set; using K {num_points}",
+                      stacklevel=3)
+        if warned is not None:
+            warned.add(knn_k)
+    return max(1, num_points)
 
 
 def fixed_plan(views: list[int], frames: int) -> ContextPlan:
@@ -58,6 +72,7 @@ class ContextRenderer:
         self.device = torch.device(device)
         self.encode_s = 0.0
         self.model_timings: dict[str, float] = {}
+        self._warned: set = set()
         for key, value in (preset_points or {}).items():
             cache.get(key, lambda v=value: v)
             cache.encoded -= 1  # not encoded by this loop
@@ -83,7 +98,8 @@ class ContextRenderer:
         cams = Cameras(K.to(self.device, torch.float32).view(1, 1, 3, 3),
                        w2c_set.to(self.device, torch.float32).view(1, 1, 4, 4), *size)
         with torch.inference_mode():
-            out = self.model.render(points, cams, K=self.knn_k, chunk=self.chunk, timings=self.model_timings)
+            out = self.model.render(points, cams, K=clamp_k(self.knn_k, points.num_points, self._warned),
+                                    chunk=self.chunk, timings=self.model_timings)
         return out.image[0, 0].clamp(0.0, 1.0).float().cpu()
 
     def frames(self, w2c: Tensor, K: Tensor, size: tuple[int, int],

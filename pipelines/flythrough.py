@@ -27,7 +27,7 @@ import sys
 import time
 import warnings
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,7 @@ from .trajectories import (
     load_cameras_json,
     orbit,
     spiral,
+    trajectory_fps,
 )
 
 __all__ = [
@@ -152,6 +153,14 @@ class FlythroughConfig:
     seed: int = 0
     adapt_seconds: float = 0.0          # > 0: per-scene adaptation (pipelines.adapt) before encoding
     ingest_options: dict[str, Any] = field(default_factory=dict)
+    on_frame: Any = None                # on_frame(done, total) as each frame is rendered (the viewer's progress)
+
+
+def _counted(frames: Iterator[Tensor], on_frame, total: int) -> Iterator[Tensor]:
+    for done, frame in enumerate(frames, start=1):
+        if on_frame is not None:
+            on_frame(done, total)
+        yield frame
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -255,7 +264,7 @@ def read_trajectory_file(spec: str | os.PathLike, size: tuple[int, int] | None, 
             w2c = similarity.w2c_to_normalized(w2c)
         out_size = size or file_size
         K = torch.from_numpy(np.stack([fit_intrinsics(k.numpy(), *file_size, *out_size) for k in K]))
-    elif isinstance(head, dict) and "camera_path" in head:
+    elif isinstance(head, dict) and ("camera_path" in head or "keyframes" in head):
         w2c, K, out_size = load_camera_path(path, image_size=size, similarity=similarity)
     else:
         raise CameraPathError(f"{path}: unknown trajectory format: expected a nerfstudio camera_path.json "
@@ -328,8 +337,11 @@ def render_frames(model, points, w2c: Tensor, K: Tensor, size: tuple[int, int], 
     Yields frames ``(3, H, W)`` float in [0, 1] on the CPU, one at a time (memory stays flat).
     ``timings`` receives the model's per-stage seconds.
     """
+    from .context_render import clamp_k
+
     H, W = size
     dev = points.device
+    knn_k = clamp_k(knn_k, points.num_points)
     for f in range(w2c.shape[0]):
         cams = Cameras(K[f].to(dev, torch.float32).view(1, 1, 3, 3), w2c[f].to(dev, torch.float32).view(1, 1, 4, 4),
                        H, W)
@@ -397,6 +409,18 @@ def _print_summary(summary: dict, stream=sys.stderr) -> None:
         print(f"{name:<12} {sec:>9.2f}  {note}", file=stream)
     print(f"{'total':<12} {summary['total_s']:>9.2f}  {frames / summary['total_s']:.2f} frames/s overall",
           file=stream)
+    if summary.get("estimate"):
+        spent = summary["stages_s"]["render"] + summary["stages_s"]["encode"]
+        print(f"estimated {summary['estimate']['estimate_s']:.0f} s for encode + render beforehand, took {spent:.0f} s",
+              file=stream)
+    ctx = summary.get("context")
+    if ctx:
+        print(f"context: {ctx['mode']}, {ctx['views_per_set']} views per set, {ctx['sets_encoded']} sets encoded, "
+              f"{ctx['cache_hits']} cache hits, {ctx['blended_frames']} cross-faded frames", file=stream)
+    support = summary.get("support")
+    if support:
+        print(f"support: p95 {support['p95_distance_spacings']:.2f} capture spacings from the nearest photo, "
+              f"{support['p95_angle_deg']:.1f} deg from its view", file=stream)
 
 
 def resolve_device(name: str) -> str:
@@ -454,6 +478,15 @@ def check_options(cfg: FlythroughConfig) -> None:
         raise FlythroughError(f"--output-format must be one of {', '.join(OUTPUT_FORMATS)}, got {cfg.output_format!r}")
     if not (np.isfinite(cfg.blend) and cfg.blend >= 0):
         raise FlythroughError(f"--blend must be a number of capture spacings >= 0, got {cfg.blend}")
+    checks = [("--fps", cfg.fps, 0 < cfg.fps <= 240, "> 0 and <= 240"), ("--crf", cfg.crf, 0 <= cfg.crf <= 51, "0-51"),
+              ("--memory-budget", cfg.memory_budget_mb, cfg.memory_budget_mb >= 16, ">= 16 MB"),
+              ("--chunk", cfg.chunk, cfg.chunk is None or cfg.chunk >= 16, ">= 16"),
+              ("--K", cfg.K, cfg.K is None or cfg.K >= 1, ">= 1"),
+              ("--adapt-seconds", cfg.adapt_seconds, cfg.adapt_seconds >= 0, ">= 0"),
+              ("--contact-frames", cfg.contact_frames, cfg.contact_frames >= 1, ">= 1")]
+    for option, value, ok, what in checks:
+        if not ok:  # NaN fails every comparison, so it lands here too
+            raise FlythroughError(f"{option} must be {what}, got {value}")
 
 
 def prepare_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
@@ -553,7 +586,8 @@ def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor
     model_timings: dict[str, float] = {}
     frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings)
     sink = open_sink(paths["video"], cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
-    kept, _ = stream_frames(frames, w2c.shape[0], sink, cfg.contact_frames, cfg.progress, stages)
+    kept, _ = stream_frames(_counted(frames, cfg.on_frame, w2c.shape[0]), w2c.shape[0], sink, cfg.contact_frames,
+                            cfg.progress, stages)
     save_contact_sheet(paths["contact"], kept, cols=min(4, len(kept)), overwrite=True)
     save_cameras_json(paths["cameras"], w2c, K, out_size, similarity=similarity)
     return {"K": knn_k, "chunk": chunk, "model_render_stages_s": model_timings}
@@ -682,6 +716,8 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     key_w2c, key_K = scene_cameras(enc.scene, enc.similarity, out_size)
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 enc.similarity, near=enc.near, far=enc.far, file_size=cfg.size)
+    if kind.startswith("file:"):  # a camera_path.json plays at its own fps (its frames are its cameras)
+        cfg = replace(cfg, fps=trajectory_fps(cfg.trajectory, w2c.shape[0], cfg.fps))
     capture = capture_geometry(key_w2c)
     support = frame_support(w2c, capture)
     if kind.startswith("file:") and not support.supported:
@@ -713,7 +749,8 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
             yield frame
 
     sink = open_sink(video, cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
-    kept, kept_idx = stream_frames(frames(), w2c.shape[0], sink, cfg.contact_frames, cfg.progress, stages)
+    kept, kept_idx = stream_frames(_counted(frames(), cfg.on_frame, w2c.shape[0]), w2c.shape[0], sink,
+                                   cfg.contact_frames, cfg.progress, stages)
     # the encodes happen inside the frame loop (on first use of a set): book them as encode time
     stages["render"] = max(0.0, stages["render"] + probe_s - renderer.encode_s)
     stages["encode"] += renderer.encode_s
@@ -741,7 +778,7 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
         "points": int(enc.points.num_points) if enc.points is not None else None, "model": enc.info.to_dict(),
         "device": cfg.device, "K": knn_k, "chunk": chunk, "model_render_stages_s": renderer.model_timings,
         "outputs": {k: str(v) for k, v in paths.items()} | ({"ply": str(cfg.ply)} if cfg.ply else {}),
-        "config": {k: v for k, v in asdict(cfg).items() if k != "ingest_options"},
+        "config": {k: v for k, v in asdict(cfg).items() if k not in ("ingest_options", "on_frame")},
     }
     return finish_summary(summary, stages, t_start, paths["timings"], cfg.progress)
 
@@ -810,6 +847,8 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 info.similarity, near=float(points.near.min()),
                                                 far=float(points.far.max()), file_size=cfg.size)
+    if kind.startswith("file:"):  # a camera_path.json plays at its own fps (its frames are its cameras)
+        cfg = replace(cfg, fps=trajectory_fps(cfg.trajectory, w2c.shape[0], cfg.fps))
     stages["trajectory"] = time.perf_counter() - t0
     render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, video, cfg, stages)
     summary = {

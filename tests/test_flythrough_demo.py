@@ -4,6 +4,7 @@ sheet and a PLY that loads back. Checks ``out/`` after `make demo` (skipped befo
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -15,6 +16,28 @@ import pytest
 from pipelines.video import read_video_info
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def looks_like_its_photos(out: Path, frames: np.ndarray) -> None:
+    """Each frame, blurred, against its nearest photo, blurred (frames sit between the photos, so
+    only the coarse picture can be compared): a garbled or mis-posed video fails this."""
+    import cv2
+
+    from pointweave.scene import Scene
+    from pointweave.views import fit_image
+
+    cameras = json.loads((out / "demo_cameras.json").read_text())["cameras"]
+    scene = Scene.load(out / "demo_scene")
+    h, w = frames.shape[1:3]
+    scores = []
+    for f in np.linspace(0, len(frames) - 1, 8).astype(int):
+        nearest = cameras[f]["support"]["nearest_name"]
+        i = scene.index_of(nearest)
+        photo, _ = fit_image(scene.load_image(i), scene.views[i].K, h, w)
+        blur = (max(3, w // 16) | 1, max(3, w // 16) | 1)
+        a, b = cv2.GaussianBlur(frames[f], blur, 0), cv2.GaussianBlur(photo.astype(np.float32), blur, 0)
+        scores.append(10 * np.log10(1.0 / max(float(((a - b) ** 2).mean()), 1e-10)))
+    assert np.median(scores) > 18.0, f"the demo frames do not look like their nearest photos: {np.round(scores, 1)}"
 
 
 def check_demo(out: Path, frames_expected: int | None = None) -> None:
@@ -32,7 +55,8 @@ def check_demo(out: Path, frames_expected: int | None = None) -> None:
     steps = np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2, 3))
     assert steps.max() > 1e-4, "the frames do not change"
     assert steps.max() < 0.1, f"a jump between consecutive frames (mean |diff| {steps.max():.3f})"
-    assert (out / "demo_contact.png").is_file()
+    assert (out / "demo_contact.png").is_file() and (out / "demo_support.png").is_file()
+    looks_like_its_photos(out, frames)
     from pointweave.ply import load_ply
 
     points, meta_ply = load_ply(out / "demo_points.ply")

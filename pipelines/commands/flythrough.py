@@ -12,6 +12,7 @@ from ._model_args import (
     add_scene_arguments,
     cli_warnings,
     config_from_args,
+    number_in,
 )
 
 HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a Scene."
@@ -29,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_render_arguments(parser)
     add_context_arguments(parser)
     add_model_arguments(parser)
-    parser.add_argument("--adapt-seconds", type=float, default=0.0, metavar="N",
+    parser.add_argument("--adapt-seconds", type=number_in(float, 0, 86400), default=0.0, metavar="N",
                         help="fine-tune the model on this scene's own photos for N seconds before encoding "
                              "(slower, more accurate; see `pointweave adapt`)")
 
