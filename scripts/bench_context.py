@@ -7,7 +7,8 @@ one variant after the other on the same machine: per-frame context (the default 
 with hard switches (``--blend 0``), ``--fixed-context``, and, with ``--baseline-repo`` (a checkout of
 an older PointWeave, e.g. ``git worktree add /tmp/base <commit>``), that version's fly-through, which
 encoded one fixed set. Each run is a fresh single-threaded process; besides wall time it reports the
-process's CPU time (steady on a busy machine). Prints a table and writes ``context_bench.json``: seconds in encode and render,
+process's CPU time (steady on a busy machine). Prints a table and writes ``context_bench.json``:
+seconds in encode and render,
 (encode + render) per frame, sets encoded, cache hits, cross-faded frames, and each variant's ratio to
 the fixed-set mode.
 """
