@@ -74,6 +74,7 @@ __all__ = [
 ]
 
 TRAJECTORY_KINDS = ("auto", "interpolate", "orbit", "spiral")
+DEFAULT_FPS = 30.0
 PER_FRAME_CONTEXT = 2  # views per set with per-frame context: the model is trained on 2 (measured: see README)
 ENCODE_LONG_SIDE = 256  # the paper's working size; encoding cost grows with the pixel count
 SIZE_MULTIPLE = 8  # stride 4, and even 1/4-resolution grids for the backbone's 2x2 windows
@@ -93,7 +94,7 @@ class FlythroughConfig:
 
     Attributes:
         frames: number of video frames (ignored when ``trajectory`` is a file, which fixes them).
-        fps: video frame rate.
+        fps: video frame rate; None: a camera path file's own ``fps``, else :data:`DEFAULT_FPS`.
         size: ``(H, W)`` of the video; default: ``encode_size``.
         encode_size: ``(H, W)`` the context views are encoded at; default: ``size`` scaled to a
             long side of at most 256 (multiples of 8), else the first context view's size capped
@@ -126,7 +127,7 @@ class FlythroughConfig:
     """
 
     frames: int = 120
-    fps: float = 30.0
+    fps: float | None = None  # None: a camera path file's own rate, else DEFAULT_FPS
     size: tuple[int, int] | None = None
     encode_size: tuple[int, int] | None = None
     context: int | None = None
@@ -470,6 +471,16 @@ class Encoded:
     how: str
 
 
+def _frame_rate(cfg: FlythroughConfig, kind: str, frames: int) -> float:
+    """``--fps`` when given, else a camera path file's own rate (its frames are its cameras), else
+    :data:`DEFAULT_FPS`."""
+    if cfg.fps is not None:
+        return float(cfg.fps)
+    if kind.startswith("file:"):
+        return float(trajectory_fps(cfg.trajectory, frames, DEFAULT_FPS))
+    return DEFAULT_FPS
+
+
 def check_options(cfg: FlythroughConfig) -> None:
     """One-line errors for options that cannot work, before any slow stage."""
     if cfg.context is not None and not 2 <= cfg.context <= 8:
@@ -478,7 +489,8 @@ def check_options(cfg: FlythroughConfig) -> None:
         raise FlythroughError(f"--output-format must be one of {', '.join(OUTPUT_FORMATS)}, got {cfg.output_format!r}")
     if not (np.isfinite(cfg.blend) and cfg.blend >= 0):
         raise FlythroughError(f"--blend must be a number of capture spacings >= 0, got {cfg.blend}")
-    checks = [("--fps", cfg.fps, 0 < cfg.fps <= 240, "> 0 and <= 240"), ("--crf", cfg.crf, 0 <= cfg.crf <= 51, "0-51"),
+    checks = [("--fps", cfg.fps, cfg.fps is None or 0 < cfg.fps <= 240, "> 0 and <= 240"),
+              ("--crf", cfg.crf, 0 <= cfg.crf <= 51, "0-51"),
               ("--memory-budget", cfg.memory_budget_mb, cfg.memory_budget_mb >= 16, ">= 16 MB"),
               ("--chunk", cfg.chunk, cfg.chunk is None or cfg.chunk >= 16, ">= 16"),
               ("--K", cfg.K, cfg.K is None or cfg.K >= 1, ">= 1"),
@@ -716,8 +728,7 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     key_w2c, key_K = scene_cameras(enc.scene, enc.similarity, out_size)
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 enc.similarity, near=enc.near, far=enc.far, file_size=cfg.size)
-    if kind.startswith("file:"):  # a camera_path.json plays at its own fps (its frames are its cameras)
-        cfg = replace(cfg, fps=trajectory_fps(cfg.trajectory, w2c.shape[0], cfg.fps))
+    cfg = replace(cfg, fps=_frame_rate(cfg, kind, w2c.shape[0]))
     capture = capture_geometry(key_w2c)
     support = frame_support(w2c, capture)
     if kind.startswith("file:") and not support.supported:
@@ -847,8 +858,7 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
     w2c, K, out_size, kind = trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size,
                                                 info.similarity, near=float(points.near.min()),
                                                 far=float(points.far.max()), file_size=cfg.size)
-    if kind.startswith("file:"):  # a camera_path.json plays at its own fps (its frames are its cameras)
-        cfg = replace(cfg, fps=trajectory_fps(cfg.trajectory, w2c.shape[0], cfg.fps))
+    cfg = replace(cfg, fps=_frame_rate(cfg, kind, w2c.shape[0]))
     stages["trajectory"] = time.perf_counter() - t0
     render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, video, cfg, stages)
     summary = {

@@ -233,9 +233,12 @@ def test_editor_path_renders_through_flythrough_with_its_fps_and_size(scene_dir,
     for i in (0, 2, 4):
         path.add(w2c[i], fov=50)
     saved = path.save(tmp_path / "camera_path.json", similarity=source.similarity)
-    cfg = FlythroughConfig(trajectory=str(saved), untrained=True, progress=False, fps=30.0)
+    cfg = FlythroughConfig(trajectory=str(saved), untrained=True, progress=False)  # no --fps: the file's
     summary = run_flythrough(scene_dir, tmp_path / "out.mp4", cfg)
     assert summary["fps"] == 8 and summary["frames"] == 6 and summary["video_size"] == [24, 32]
+    given = run_flythrough(scene_dir, tmp_path / "given.mp4",
+                           FlythroughConfig(trajectory=str(saved), untrained=True, progress=False, fps=12.0))
+    assert given["fps"] == 12 and given["frames"] == 6  # an --fps the user typed wins, the cameras stay
     frames, secs = imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "out.mp4"))
     assert frames == 6 and secs == pytest.approx(0.75, abs=0.01)
     cams, K, size, frame = load_cameras_json(tmp_path / "out_cameras.json")

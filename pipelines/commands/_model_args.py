@@ -125,8 +125,8 @@ def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 
                        help="auto, interpolate, orbit, spiral, or a camera_path.json / cameras.json (input world)")
     group.add_argument("--frames", type=number_in(int, 2, 100_000), default=default_frames,
                        help=f"frames (default {default_frames})")
-    group.add_argument("--fps", type=number_in(float, 0, 240, low_open=True), default=30.0,
-                       help="frames per second (default 30)")
+    group.add_argument("--fps", type=number_in(float, 0, 240, low_open=True), default=None,
+                       help="frames per second (default: a camera_path.json's own, else 30)")
     group.add_argument("--size", type=size_type, default=None, metavar="WxH",
                        help="video size (default: the encode size)")
     group.add_argument("--K", type=number_in(int, 1, 512), default=None,
