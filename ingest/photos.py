@@ -20,9 +20,10 @@ from __future__ import annotations
 import copy
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -70,7 +71,19 @@ class SfMConfig:
     # Guided matching added nothing on the temple sets (all registered either way) but tripled
     # the matching time (78 s vs 28 s on templeRing), so it is opt-in.
     guided_matching: bool = False
+    # SIFT with affine shape estimation and domain-size pooling (COLMAP's option for wide
+    # baselines and viewpoint change): measured in scripts/bench_registration.py.
+    affine_dsp: bool = False
+    max_ratio: float = 0.8  # Lowe's ratio test (COLMAP's default)
     relaxed_retry: bool = True
+    # The relaxed retry also registers photos from 2D-2D matches when no pose can be found from
+    # 2D-3D ones (COLMAP 4's structure-less fallback).
+    structure_less_fallback: bool = False
+    # When photos are still left out: match again with a looser ratio test (0.9) and guided
+    # matching, map with the relaxed options and the structure-less fallback, keep the larger
+    # model. Measured (scripts/bench_registration.py): cake 2/8 -> 8/8; captures that register
+    # fully never pay for it.
+    wide_baseline_retry: bool = True
     # A final bundle adjustment that also refines the principal point, for cameras shared by at
     # least this many registered photos (0: never). templeRing (47 photos, true principal point
     # 18 px off-centre): median rotation error 0.78° -> 0.19°; templeSparseRing (16 photos) would go
@@ -252,6 +265,9 @@ def _extract(db: Path, image_dir: Path, prepared: list[_Prepared], config: SfMCo
     options.num_threads = config.num_threads
     options.sift.max_num_features = config.max_num_features
     options.sift.peak_threshold = config.peak_threshold
+    if config.affine_dsp:
+        options.sift.estimate_affine_shape = True
+        options.sift.domain_size_pooling = True
     bar = tqdm(total=len(names), desc="extract SIFT", unit="img", disable=not config.progress)
     for chunk in _chunks(names, 8):
         pycolmap.extract_features(db, image_dir, image_names=chunk, camera_mode=mode, reader_options=reader,
@@ -300,6 +316,7 @@ def _match(db: Path, work: Path, prepared: list[_Prepared], mode: str, config: S
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = config.num_threads
     matching.guided_matching = config.guided_matching
+    matching.sift.max_ratio = config.max_ratio
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = config.seed
     bar = tqdm(total=len(pairs), desc=f"match ({mode})", unit="pair", disable=not config.progress)
@@ -344,19 +361,22 @@ def _mapper_options(n: int, config: SfMConfig, relaxed: bool) -> pycolmap.Increm
         options.mapper.filter_min_tri_angle = 1.0
         options.triangulation.ignore_two_view_tracks = False
         options.min_model_size = 2
+        options.structure_less_registration_fallback = config.structure_less_fallback
     return options
 
 
 def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
-         report: IngestReport) -> pycolmap.Reconstruction | None:
-    attempts = []
+         report: IngestReport, passes: tuple[bool, ...] = (False, True),
+         label: str = "") -> pycolmap.Reconstruction | None:
+    attempts = report.details.setdefault("mapping_attempts", [])
     best: pycolmap.Reconstruction | None = None
-    for relaxed in (False, True):
-        if relaxed and (not config.relaxed_retry or (best is not None and best.num_reg_images() == n)):
+    for i, relaxed in enumerate(passes):
+        if i > 0 and (not config.relaxed_retry or (best is not None and best.num_reg_images() == n)):
             break
-        out = work / ("sparse_relaxed" if relaxed else "sparse")
+        name = label or ("relaxed" if relaxed else "default")
+        out = work / f"sparse_{name}"
         out.mkdir()
-        bar = tqdm(total=n, desc="map" + (" (relaxed)" if relaxed else ""), unit="img",
+        bar = tqdm(total=n, desc=f"map ({name})" if name != "default" else "map", unit="img",
                    disable=not config.progress)
         pycolmap.set_random_seed(config.seed)
         models = pycolmap.incremental_mapping(db, image_dir, out, options=_mapper_options(n, config, relaxed),
@@ -365,12 +385,29 @@ def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
         bar.close()
         largest = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
         registered = 0 if largest is None else largest.num_reg_images()
-        attempts.append({"options": "relaxed" if relaxed else "default", "models": len(models),
-                         "registered": registered})
+        attempts.append({"options": name, "models": len(models), "registered": registered})
+        if len(models) > 1:
+            report.warn(f"SfM ({name}) found {len(models)} disconnected models; kept the largest "
+                        f"({registered} of {n} photos)")
         if largest is not None and (best is None or registered > best.num_reg_images()):
             best = largest
-    report.details["mapping_attempts"] = attempts
     return best
+
+
+def _wide_baseline_pass(features_db: Path, image_dir: Path, work: Path, prepared: list, mode: str,
+                        config: SfMConfig, report: IngestReport) -> pycolmap.Reconstruction | None:
+    """Match the same features again with a looser ratio test and guided matching, then map with the
+    relaxed options and the structure-less fallback (the :attr:`SfMConfig.wide_baseline_retry` pass)."""
+    wide = replace(config, max_ratio=max(config.max_ratio, 0.9), guided_matching=True, structure_less_fallback=True)
+    db = work / "database_wide.db"
+    shutil.copy2(features_db, db)
+    before = dict(report.details)
+    _match(db, work, prepared, mode, wide, report)
+    for key in ("num_pairs", "num_verified_pairs"):  # the report keeps the first pass's figures
+        report.details[f"wide_{key}"] = report.details.get(key)
+        if key in before:
+            report.details[key] = before[key]
+    return _map(db, image_dir, work, len(prepared), wide, report, passes=(True,), label="wide-baseline")
 
 
 def _refine_principal_point(best: pycolmap.Reconstruction, config: SfMConfig,
@@ -492,10 +529,17 @@ def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite:
         db = work / "database.db"
         with report.stage("extract"):
             _extract(db, image_dir, prepared, config, report)
+        features_db = work / "features.db"
+        shutil.copy2(db, features_db)  # before matching: the wide-baseline pass matches again from here
         with report.stage("match"):
             _match(db, work, prepared, mode, config, report)
         with report.stage("map"):
             best = _map(db, image_dir, work, len(prepared), config, report)
+        if config.wide_baseline_retry and (best is None or best.num_reg_images() < len(prepared)):
+            with report.stage("map"):
+                wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)
+            if wide is not None and (best is None or wide.num_reg_images() > best.num_reg_images()):
+                best = wide
         registered = 0 if best is None else best.num_reg_images()
         if registered < 2:
             raise IngestError(

@@ -237,3 +237,20 @@ def test_principal_point_is_refined_only_for_well_observed_shared_cameras(frames
         assert rec.cameras[camera_id].principal_point_x == 512  # the input is left untouched
     else:
         assert not report.details["principal_point_refined"] and out is rec
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_wide_baseline_retry_registers_a_sparse_object_ring(tmp_path):
+    # 8 photos round a cake slice, ~45 degrees apart over repetitive grass: the default and relaxed
+    # passes pose 2 of them; matching again with a looser ratio test and guided matching, then the
+    # structure-less fallback, poses all 8 (scripts/bench_registration.py)
+    src = shared_set("train/cake") / "images"
+    scene, report = ingest_photos(src, tmp_path / "scene", SfMConfig(progress=False, num_threads=1))
+    attempts = {a["options"]: a["registered"] for a in report.details["mapping_attempts"]}
+    assert attempts["default"] < 8 and "wide-baseline" in attempts, attempts
+    assert report.images_registered == len(scene) >= 6, attempts
+    assert report.mean_reprojection_error_px < 1.5
+    centres = scene.centers()
+    assert np.linalg.norm(centres - centres.mean(0), axis=-1).min() > 0  # distinct, finite poses
+    assert np.all(np.isfinite(centres))
