@@ -402,8 +402,13 @@ def _wide_baseline_pass(features_db: Path, image_dir: Path, work: Path, prepared
     db = work / "database_wide.db"
     shutil.copy2(features_db, db)
     before = dict(report.details)
+    # Sequential matching can split a capture whose file order is not its path (south_building: the
+    # last 10 of 100 photos formed a second model; exhaustive matching registered all 100).
+    if mode == "sequential" and len(prepared) <= 2 * config.exhaustive_max_images:
+        mode = "exhaustive"
+    report.details["wide_matching"] = mode
     _match(db, work, prepared, mode, wide, report)
-    for key in ("num_pairs", "num_verified_pairs"):  # the report keeps the first pass's figures
+    for key in ("matching", "num_pairs", "num_verified_pairs"):  # the report keeps the first pass's figures
         report.details[f"wide_{key}"] = report.details.get(key)
         if key in before:
             report.details[key] = before[key]
