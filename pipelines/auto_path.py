@@ -34,6 +34,8 @@ ORBIT_MAX_GAP_DEG = 45.0  # coverage of at least 315° of the circle counts as "
 LINE_MAX_RATIO = 0.1  # second / first singular value of the centres below this: a line
 EXTEND_SPACINGS = 0.5  # "gently beyond" the first and last photo
 MAX_PATH_KEYS = 16
+EASE_FRACTION = 0.1  # open paths speed up over the first and slow down over the last tenth
+DENSE = 8  # open paths are sampled this much finer before easing picks the frames
 
 
 def _np(x) -> np.ndarray:
@@ -56,6 +58,23 @@ def _w2c_from(R_w2c: np.ndarray, centres: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", R_w2c, centres)
     out[..., 3, 3] = 1.0
     return out
+
+
+def eased_positions(frames: int, ramp: float = EASE_FRACTION) -> np.ndarray:
+    """``(frames,)`` positions in [0, 1] of a move that starts and stops gently: the speed rises
+    as half a cosine over the first ``ramp`` of the frames, stays constant, and falls the same way
+    at the end (an open path; loops keep a constant speed)."""
+    if frames < 2:
+        return np.zeros(max(frames, 0))
+    t = np.linspace(0.0, 1.0, frames)
+    r = max(min(ramp, 0.5), 1e-6)
+    speed = np.ones_like(t)
+    speed = np.where(t < r, 0.5 * (1 - np.cos(np.pi * t / r)), speed)
+    speed = np.where(t > 1 - r, 0.5 * (1 - np.cos(np.pi * (1 - t) / r)), speed)
+    dist = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
+    if dist[-1] <= 0:  # two frames: both ends of the ramp
+        return t
+    return dist / dist[-1]
 
 
 def _median_K(K: np.ndarray, frames: int) -> np.ndarray:
@@ -142,7 +161,8 @@ def dolly(w2c_keys, K_keys, frames: int, spacing: float) -> tuple[Tensor, Tensor
     s = (C - mean) @ axis
     if s[-1] < s[0]:
         axis, s = -axis, -s
-    ts = np.linspace(s.min() - EXTEND_SPACINGS * spacing, s.max() + EXTEND_SPACINGS * spacing, frames)
+    lo, hi = s.min() - EXTEND_SPACINGS * spacing, s.max() + EXTEND_SPACINGS * spacing
+    ts = lo + (hi - lo) * eased_positions(frames)
     R = Rotation.from_matrix(w2c[:, :3, :3]).mean().as_matrix()
     return _out(_w2c_from(np.repeat(R[None], frames, 0), mean + ts[:, None] * axis)), _out(_median_K(K, frames))
 
@@ -294,12 +314,10 @@ def path_through(w2c_keys, K_keys, frames: int, spacing: float, order: np.ndarra
         keys.append(ends[1])
         keys_K.append(K[-1])
     keys_arr = np.stack(keys)
-    frames_needed = max(frames, len(keys_arr))
-    out_w2c, out_K = interpolate(keys_arr, np.stack(keys_K), frames_needed)
-    if frames_needed != frames:  # fewer frames than keys: sample the path evenly
-        pick = np.round(np.linspace(0, frames_needed - 1, frames)).astype(np.int64)
-        out_w2c, out_K = out_w2c[pick], out_K[pick]
-    return out_w2c, out_K
+    dense = max(frames, len(keys_arr)) * DENSE
+    out_w2c, out_K = interpolate(keys_arr, np.stack(keys_K), dense)
+    pick = np.round(eased_positions(frames) * (dense - 1)).astype(np.int64)
+    return out_w2c[pick], out_K[pick]
 
 
 def _is_line(w2c: np.ndarray) -> bool:

@@ -138,3 +138,15 @@ def test_auto_stays_supported_on_every_real_set(real_cameras, name):
     else:
         assert kind.startswith("path")
     assert math.isfinite(support.p95_distance_spacings)
+
+
+@given(st.integers(2, 400))
+def test_eased_positions_start_and_stop_gently(frames):
+    from pipelines.auto_path import eased_positions
+
+    u = eased_positions(frames)
+    assert u[0] == 0.0 and u[-1] == pytest.approx(1.0) and np.all(np.diff(u) >= 0)
+    if frames >= 20:
+        steps = np.diff(u)
+        assert steps[0] < 0.5 * steps[len(steps) // 2] and steps[-1] < 0.5 * steps[len(steps) // 2]
+        assert steps.max() < 1.25 / (frames - 1)  # the middle is barely faster than a uniform move
