@@ -35,7 +35,7 @@ LINE_MAX_RATIO = 0.1  # second / first singular value of the centres below this:
 EXTEND_SPACINGS = 0.5  # "gently beyond" the first and last photo
 MAX_PATH_KEYS = 16
 EASE_FRACTION = 0.1  # open paths speed up over the first and slow down over the last tenth
-DENSE = 8  # open paths are sampled this much finer before easing picks the frames
+DENSE = 16  # open paths are sampled this much finer before easing picks the frames
 
 
 def _np(x) -> np.ndarray:
@@ -62,15 +62,16 @@ def _w2c_from(R_w2c: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 def eased_positions(frames: int, ramp: float = EASE_FRACTION) -> np.ndarray:
     """``(frames,)`` positions in [0, 1] of a move that starts and stops gently: the speed rises
-    as half a cosine over the first ``ramp`` of the frames, stays constant, and falls the same way
-    at the end (an open path; loops keep a constant speed)."""
+    from a fifth of full speed as half a cosine over the first ``ramp`` of the frames, stays
+    constant, and falls the same way at the end (an open path; loops keep a constant speed)."""
     if frames < 2:
         return np.zeros(max(frames, 0))
     t = np.linspace(0.0, 1.0, frames)
     r = max(min(ramp, 0.5), 1e-6)
+    floor = 0.2  # never quite at rest: a standing start repeats the first frame
     speed = np.ones_like(t)
-    speed = np.where(t < r, 0.5 * (1 - np.cos(np.pi * t / r)), speed)
-    speed = np.where(t > 1 - r, 0.5 * (1 - np.cos(np.pi * (1 - t) / r)), speed)
+    speed = np.where(t < r, floor + (1 - floor) * 0.5 * (1 - np.cos(np.pi * t / r)), speed)
+    speed = np.where(t > 1 - r, floor + (1 - floor) * 0.5 * (1 - np.cos(np.pi * (1 - t) / r)), speed)
     dist = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
     if dist[-1] <= 0:  # two frames: both ends of the ramp
         return t

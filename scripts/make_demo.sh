@@ -12,7 +12,7 @@ cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 OUT=${OUT:-out}
 PHOTOS=${PHOTOS:-examples/demo_photos}
-FRAMES=${FRAMES:-60}
+FRAMES=${FRAMES:-90}
 SIZE=${SIZE:-}  # empty: the photos' aspect at the encode size (256x192 for these 4:3 photos)
 FPS=${FPS:-24}
 # auto: the photos follow an arc through a room, so auto flies a smooth path through them (an orbit

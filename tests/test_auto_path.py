@@ -150,3 +150,10 @@ def test_eased_positions_start_and_stop_gently(frames):
         steps = np.diff(u)
         assert steps[0] < 0.5 * steps[len(steps) // 2] and steps[-1] < 0.5 * steps[len(steps) // 2]
         assert steps.max() < 1.25 / (frames - 1)  # the middle is barely faster than a uniform move
+
+
+def test_an_eased_path_never_repeats_a_frame():
+    w2c, K = synthetic_arc(180)
+    path, _, _, _ = auto_path(w2c, K, 90)
+    centres = -np.einsum("nji,nj->ni", path[:, :3, :3].numpy(), path[:, :3, 3].numpy())
+    assert np.linalg.norm(np.diff(centres, axis=0), axis=-1).min() > 0
