@@ -24,9 +24,10 @@ def ingest_any(source: str | os.PathLike, out: str | os.PathLike, fmt: str | Non
     if fmt not in FORMATS:
         raise IngestError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     if fmt == "photos":
+        from .detect import photo_folder
         from .photos import ingest_photos
 
-        return ingest_photos(source, out, sfm, overwrite=overwrite)
+        return ingest_photos(photo_folder(source), out, sfm, overwrite=overwrite)
     if fmt == "video":
         from .video import ingest_video
 

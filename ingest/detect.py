@@ -9,7 +9,30 @@ from pointweave.images import IMAGE_SUFFIXES
 
 from .errors import IngestError
 
-__all__ = ["detect_format", "FORMATS", "VIDEO_SUFFIXES"]
+__all__ = ["detect_format", "FORMATS", "PHOTO_SUBFOLDERS", "VIDEO_SUFFIXES", "photo_folder"]
+
+# Where public datasets and COLMAP projects keep their photos, most preferred first (full
+# resolution before the LLFF / Mip-NeRF 360 downsampled copies).
+PHOTO_SUBFOLDERS = ("images", "input", "rgb", "images_2", "images_4", "images_8")
+
+
+def _has_photos(folder: Path) -> bool:
+    try:
+        return folder.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.iterdir() if p.is_file())
+    except OSError:
+        return False
+
+
+def photo_folder(path: str | os.PathLike) -> Path:
+    """The folder holding a capture's photos: ``path`` itself when it has photos, else its first
+    :data:`PHOTO_SUBFOLDERS` entry that has some (``capture/images/``), else ``path``."""
+    path = Path(path)
+    if _has_photos(path):
+        return path
+    for name in PHOTO_SUBFOLDERS:
+        if _has_photos(path / name):
+            return path / name
+    return path
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg"}
 FORMATS = ("photos", "video", "colmap", "transforms_json", "llff", "middlebury", "dtu", "re10k")
@@ -41,8 +64,6 @@ def detect_format(path: str | os.PathLike) -> str:
     if (path / "scene.json").is_file():
         raise IngestError(f"{path}: already a PointWeave Scene; use it directly (or pass --format colmap "
                           "to re-import its sparse/ model)")
-    if (path / "index.json").is_file() or any(path.glob("*.torch")):
-        return "re10k"
     if (path / "transforms.json").is_file() or (path / "transforms_train.json").is_file():
         return "transforms_json"
     if (path / "poses_bounds.npy").is_file():
@@ -56,7 +77,11 @@ def detect_format(path: str | os.PathLike) -> str:
     if is_model_dir(path) or is_model_dir(path / "sparse") or any(
             is_model_dir(p) for p in (path / "sparse").glob("*") if p.is_dir()):
         return "colmap"
-    if any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir() if p.is_file()):
+    # chunks are the evidence of RealEstate10K; an index.json alone is only an evaluation index,
+    # which folders of other formats carry too
+    if any(path.glob("*.torch")):
+        return "re10k"
+    if _has_photos(photo_folder(path)):
         return "photos"
     if not any(path.iterdir()):
         raise IngestError(f"{path}: the folder is empty; put the photos (JPEG/PNG) in it")
