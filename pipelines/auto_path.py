@@ -11,7 +11,7 @@ difference within 30°):
   (a low-order Fourier fit), so a ring that is not a perfect circle is still followed;
 - **path** (everything else, and the fallback): a smooth path through the capture cameras in
   capture order (azimuth order for an arc round an object), smoothed over neighbouring cameras
-  (hand-held jitter is not worth reproducing) and extended half a spacing beyond both ends.
+  (hand-held jitter is not worth reproducing) and extended a quarter spacing beyond both ends.
 
 Cameras are OpenCV w2c ``(N, 4, 4)`` and pixel K ``(N, 3, 3)`` in one frame; outputs float64 tensors.
 """
@@ -32,7 +32,7 @@ __all__ = ["ORBIT_MAX_GAP_DEG", "auto_path", "azimuth_gap_deg", "dolly", "covera
 
 ORBIT_MAX_GAP_DEG = 45.0  # coverage of at least 315° of the circle counts as "all the way round"
 LINE_MAX_RATIO = 0.1  # second / first singular value of the centres below this: a line
-EXTEND_SPACINGS = 0.5  # "gently beyond" the first and last photo
+EXTEND_SPACINGS = 0.25  # "gently beyond" the first and last photo (0.5 showed empty borders on sparse captures)
 MAX_PATH_KEYS = 16
 EASE_FRACTION = 0.1  # open paths speed up over the first and slow down over the last tenth
 DENSE = 16  # open paths are sampled this much finer before easing picks the frames
