@@ -344,6 +344,28 @@ def test_live_renderer_per_camera_context_cache_and_cancel(source):
     assert view_size(80, 16 / 9) == (45, 80)
 
 
+def test_live_view_cross_fades_where_the_set_changes(source):
+    """Between two photos the live view blends the two sets the fly-through would, so moving the camera
+    across a switch changes the picture a little at a time."""
+    live = LiveRenderer(source.model, source.scene, source.similarity, source.encode_size, source.capture_w2c,
+                        source.names, source.depth, source.cache, preset_points=source.preset_points)
+    from pipelines.trajectories import interpolate
+    from pipelines.viewer.live import intrinsics_for
+
+    path, _ = interpolate(source.capture_w2c, torch.eye(3, dtype=torch.float64), 60)  # through every photo
+    blended_at = [i for i in range(len(path)) if len(live.context_parts(path[i])) == 2]
+    assert blended_at, "no camera along the path is near a change of set"
+    camera = path[blended_at[0]]
+    parts = live.context_parts(camera)
+    assert sum(w for _, w in parts) == pytest.approx(1.0) and all(0 < w < 1 for _, w in parts)
+    fov, aspect = float(source.capture_fov[0]), 4 / 3
+    blended = live.render(camera.numpy(), fov, aspect, 16).image.astype(np.float32)
+    K = intrinsics_for(fov, (12, 16))
+    renders = [live._render_set(key, camera, K, (12, 16), {}) for key, _ in parts]
+    mix = sum(w * r for (_, w), r in zip(parts, renders, strict=True)).permute(1, 2, 0).numpy() * 255
+    assert np.abs(blended - mix).max() <= 1.0
+
+
 def test_featured_ply_renders_live_and_through_the_render_button_path(scene_dir, tmp_path):
     from pipelines.cli import main
     from pipelines.flythrough import run_render

@@ -24,7 +24,7 @@ from torch import Tensor
 
 from pointweave.cameras import Cameras
 
-from ..context_choice import ContextPlan, PointSetCache, plan_context
+from ..context_choice import DEFAULT_MARGIN, ContextPlan, PointSetCache, plan_context
 from ..support import CaptureGeometry, capture_geometry
 from .overlay import SupportReading, read_support
 
@@ -159,15 +159,21 @@ class LiveRenderer:
         self.settings.views = int(views)
 
     # ------------------------------------------------------------------ rendering
-    def context_for(self, w2c: Tensor) -> frozenset | None:
-        """The set of capture views that serves camera ``w2c (4, 4)`` (its order fixed when first met)."""
+    def context_parts(self, w2c: Tensor) -> list[tuple[frozenset, float]]:
+        """The set(s) of capture views that serve camera ``w2c (4, 4)`` with their cross-fade weights,
+        as the fly-through blends them (orders fixed when first met); empty without a Scene."""
         if self.renderer is None:
-            return None
+            return []
         V = min(self.settings.views, len(self.names))
-        plan = plan_context(w2c[None], self.capture_w2c, V, depth=self.depth, margin_spacings=0.0)
-        key = plan.frames[0].parts[0][0]
-        self.plan.orders.setdefault(key, plan.orders[key])
-        return key
+        plan = plan_context(w2c[None], self.capture_w2c, V, depth=self.depth, margin_spacings=DEFAULT_MARGIN)
+        for key, _ in plan.frames[0].parts:
+            self.plan.orders.setdefault(key, plan.orders[key])
+        return plan.frames[0].parts
+
+    def context_for(self, w2c: Tensor) -> frozenset | None:
+        """The heaviest set of :meth:`context_parts` (None without a Scene)."""
+        parts = self.context_parts(w2c)
+        return parts[0][0] if parts else None
 
     def support(self, w2c) -> SupportReading:
         return read_support(np.asarray(w2c, dtype=np.float64), self.capture)
@@ -186,10 +192,11 @@ class LiveRenderer:
             t0 = time.perf_counter()
             enc0 = self.renderer.encode_s if self.renderer is not None else 0.0
             if self.renderer is not None:
-                key = self.context_for(w2c)
+                # near a change of set both are rendered and cross-faded, like the video: no popping
+                parts = self.context_parts(w2c)
                 self.renderer.knn_k = self.settings.K
-                image = self._render_set(key, w2c, K, size, timings)
-                views = [self.names[i] for i in self.plan.orders[key]]
+                image = sum(weight * self._render_set(key, w2c, K, size, timings) for key, weight in parts)
+                views = [self.names[i] for i in self.plan.orders[parts[0][0]]]
             else:
                 image = self._render_fixed(w2c, K, size, timings)
                 views = list(self.names)
