@@ -263,8 +263,8 @@ def test_progressive_loop_refines_when_still_and_cancels_on_move():
 
     def render(view, width, cancelled):
         started.set()
-        for _ in range(int(width / 8)):  # 10 ms per 8 px: a cancellable render
-            if cancelled():
+        for _ in range(int(width / 4)):  # 10 ms per 4 px: a cancellable render (160 ms at 64 px, room
+            if cancelled():              # for a loaded machine between the test's steps)
                 log.append(("cancelled", view, width))
                 raise RenderCancelled
             time.sleep(0.01)
@@ -272,7 +272,7 @@ def test_progressive_loop_refines_when_still_and_cancels_on_move():
 
     published = []
     loop = ProgressiveLoop(render, lambda v, w, r, final: published.append((v, w, final)),
-                           lambda: [16, 32, 64], settle_s=0.05)
+                           lambda: [16, 32, 64], settle_s=0.3)
     try:
         loop.request("A")
         assert loop.idle(5.0)
@@ -286,7 +286,7 @@ def test_progressive_loop_refines_when_still_and_cancels_on_move():
         assert loop.idle(5.0)
         assert ("B", 64, True) not in published and ("cancelled", "B", 64) in log
         assert published[-3:] == [("C", 16, False), ("C", 32, False), ("C", 64, True)]
-        # while moving (requests faster than the settle time) only previews are shown, and each finishes
+        # while moving (requests far faster than the settle time) only previews are shown, and each finishes
         published.clear()
         for i in range(6):
             loop.request(f"m{i}")
