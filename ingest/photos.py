@@ -332,7 +332,10 @@ def _match(db: Path, work: Path, prepared: list[_Prepared], mode: str, config: S
     bar.close()
     database = pycolmap.Database.open(db)
     try:
-        report.details["num_verified_pairs"] = database.num_verified_image_pairs()
+        # num_verified_image_pairs() counts every pair that went through verification, failed ones
+        # included (it always equalled num_pairs); a verified pair is one with geometric inliers
+        _, inliers = database.read_two_view_geometry_num_inliers()
+        report.details["num_verified_pairs"] = int(sum(1 for n in inliers if n > 0))
     finally:
         database.close()
 

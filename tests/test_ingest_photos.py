@@ -214,6 +214,7 @@ def test_sfm_registers_unordered_flickr_photos_of_mixed_sizes(tmp_path):
                                   SfMConfig(max_image_size=1000, working_size=320, progress=False))
     assert report.images_registered >= 8 and report.images_found == 10, report.details["mapping_attempts"]
     assert report.details["matching"] == "exhaustive" and report.details["num_cameras"] >= 2
+    assert 0 < report.details["num_verified_pairs"] <= report.details["num_pairs"] == 45
     assert all(v.near is not None and v.far > v.near for v in scene.views)
 
 
