@@ -276,9 +276,17 @@ class Trainer:
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    new = not path.exists()
+    """Append ``row`` under the file's existing header: a missing column is left empty and a new one
+    dropped (a batch with no procedural item has no depth loss; positional writing shifted every
+    later column)."""
+    if path.exists() and path.stat().st_size > 0:
+        with path.open(newline="") as fh:
+            fieldnames = next(csv.reader(fh), None) or list(row)
+        new = False
+    else:
+        fieldnames, new = list(row), True
     with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(row))
+        w = csv.DictWriter(fh, fieldnames=fieldnames, restval="", extrasaction="ignore")
         if new:
             w.writeheader()
         w.writerow(row)

@@ -8,6 +8,7 @@ provenance record: for every stage given, the run folder's exact command line (f
 made" can be rerun as written.
 
     .venv/bin/python scripts/ship_weights.py runs/cpu64 runs/cpu128 -o pointweave/weights/cpu.pt
+    .venv/bin/python scripts/ship_weights.py runs/real1 --previous pointweave/weights/cpu.pt -o new.pt --data "..."
 """
 
 from __future__ import annotations
@@ -41,11 +42,17 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="training run folders in stage order (last = weights)")
     parser.add_argument("-o", "--out", type=Path, required=True)
     parser.add_argument("--note", default="", help="free text stored in the provenance")
+    parser.add_argument("--previous", type=Path, default=None,
+                        help="shipped weights the first run started from: their stages come first (their run "
+                             "folders need not exist any more)")
+    parser.add_argument("--data", default="procedural only (ingest/procedural.py); no real photo set",
+                        help="what the stages trained on")
     args = parser.parse_args()
     final = load_checkpoint(args.runs[-1] / "last.pt")
-    stages = [stage_record(run) for run in args.runs]
-    provenance = {"stages": stages, "data": "procedural only (ingest/procedural.py); no real photo set",
-                  "note": args.note}
+    earlier = load_checkpoint(args.previous).get("provenance", {}) if args.previous else {}
+    stages = list(earlier.get("stages", [])) + [stage_record(run) for run in args.runs]
+    data = args.data if not earlier else f"{earlier.get('data', '')}; then {args.data}"
+    provenance = {"stages": stages, "data": data, "note": args.note}
     # the point budget is an inference choice, not a property of the weights: left out, it resolves to
     # the preset's default (presets.POINT_BUDGETS) when the weights load
     model_config = {k: v for k, v in final["model_config"].items() if k != "point_budget"}

@@ -53,6 +53,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "generator's 0.15; lower = less unpredictable target brightness)")
     parser.add_argument("--pool", default=None, help="train on a pre-generated sample pool folder")
     parser.add_argument("--scenes", nargs="*", default=None, help="train on these Scene folders instead")
+    parser.add_argument("--real-scenes", nargs="+", default=None, metavar="DIR",
+                        help="mix real posed Scenes into the procedural data: Scene folders, or folders of Scene "
+                             "folders (those with >= 4 views); views are put in a spatial order, items get a "
+                             "consistent photometric jitter and a horizontal flip (pipelines.data_mix)")
+    parser.add_argument("--real-fraction", type=float, default=0.5,
+                        help="with --real-scenes: probability that an item is real (default: %(default)s)")
+    parser.add_argument("--real-gap", type=int, nargs=2, default=(2, 5), metavar=("MIN", "MAX"),
+                        help="with --real-scenes: context views span this many steps of the view order")
+    parser.add_argument("--real-flip", type=float, default=0.5, help="with --real-scenes: flip probability")
     parser.add_argument("--workers", type=int, default=d.num_workers, help="data-loader workers (single-threaded)")
     parser.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     parser.add_argument("--validate-every", type=int, default=d.validate_every)
@@ -63,20 +72,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _dataset(args, size):
+def _procedural_dataset(args, size):
     import dataclasses
 
     from ingest.procedural import ProceduralConfig
-    from pipelines.data import PoolDataset, ProceduralDataset, SceneDataset
+    from pipelines.data import PoolDataset, ProceduralDataset
 
-    if args.scenes:
-        return SceneDataset(args.scenes, size=size, num_context=args.context, num_target=args.targets)
     if args.pool:
         return PoolDataset(args.pool)
     cfg = ProceduralConfig(size=size, num_context=args.context, num_target=args.targets)
     if getattr(args, "exposure_sigma", None) is not None:
         cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=args.exposure_sigma)
     return ProceduralDataset(cfg)
+
+
+def _dataset(args, size):
+    from pipelines.data import SceneDataset
+
+    if args.scenes:
+        return SceneDataset(args.scenes, size=size, num_context=args.context, num_target=args.targets)
+    procedural = _procedural_dataset(args, size)
+    if getattr(args, "real_scenes", None):
+        from pipelines.data_mix import MixedDataset, find_scenes, real_scene_dataset
+
+        dirs = find_scenes(args.real_scenes, min_views=max(4, args.context + 1))
+        real = real_scene_dataset(dirs, size=size, num_context=args.context, num_target=args.targets,
+                                  gap=tuple(getattr(args, "real_gap", (2, 5))), seed=getattr(args, "seed", 0),
+                                  flip_probability=getattr(args, "real_flip", 0.5))
+        print(f"pointweave train: real Scenes ({len(dirs)}, fraction {args.real_fraction}): "
+              + ", ".join(d.name for d in dirs), file=sys.stderr)
+        return MixedDataset(procedural, real, real_fraction=args.real_fraction, seed=getattr(args, "seed", 0))
+    return procedural
 
 
 def make_loss(cfg):
@@ -163,7 +189,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         batch_fn_raw = batch_fn_for(dataset)
     batch_fn = lambda ids: batch_fn_raw(ids).to(device)
-    validate = make_validate(batch_fn_for(dataset)) if not args.scenes else None
+    # validation: the fixed held-out procedural samples (with --real-scenes too, so the curve stays comparable)
+    validate_data = _procedural_dataset(args, cfg.image_size) if getattr(args, "real_scenes", None) else dataset
+    validate = make_validate(batch_fn_for(validate_data)) if not args.scenes else None
     trainer = Trainer(model, cfg, batch_fn, make_loss(cfg), model_cfg.to_dict(), validate_fn=validate,
                       device=device)
     last = Path(cfg.out_dir) / "last.pt"
