@@ -6,7 +6,7 @@
 #   scripts/measure_all.sh lane1 & scripts/measure_all.sh lane2   # two balanced halves side by side
 #
 # Steps: eval_real procedural procedural_consistent adapt_curve adapt_params depth_quality consistency budget
-#        bench_model bench bench_flythrough extremes
+#        bench_model bench bench_flythrough extremes fidelity coverage context_bench real_split
 # Each step is one process with one torch thread (OMP_NUM_THREADS=1), so two lanes can run side by
 # side on a 2-core machine without inflating each other much; timings that matter are taken with
 # process CPU time (--clock cpu) or are ratios measured within one run.
@@ -87,15 +87,30 @@ extremes() {  # #7: NaN/inf count and PSNR across scale, FOV, anisotropy, roll, 
   run extremes "$PY" scripts/extremes_sweep.py -o "$OUT/extremes" "${ck[@]}"
 }
 
-lane1() { budget; eval_real; procedural; adapt_curve; depth_quality; adapt_params; }
-lane2() { bench_model; consistency; procedural_consistent; bench; extremes; bench_flythrough; }
+fidelity() {  # #14: fly-through at held-out photos vs eval of the same photos from their 2 nearest inputs
+  run fidelity "$PY" scripts/flythrough_fidelity.py "$DATA/middlebury_templeRing" "$DATA/middlebury_templeSparseRing" \
+    "$DATA/fox" "$DATA/llff_fern" "$DATA/sacre_coeur/mapping" -o "$OUT/fidelity" "${ck[@]}"
+}
+coverage() {  # #14: where --trajectory auto goes, on every set and synthetic arcs
+  run coverage "$PY" scripts/path_coverage.py "$DATA/middlebury_templeRing" "$DATA/middlebury_templeSparseRing" \
+    "$DATA/fox" "$DATA/llff_fern" "$DATA/sacre_coeur/mapping" --arcs -o "$OUT/coverage"
+}
+context_bench() {  # #14: per-frame context vs one fixed set, CPU time per frame
+  run context_bench "$PY" scripts/bench_context.py -o "$OUT/context_bench"
+}
+real_split() {  # #17: the held-out real captures (needs scripts/ingest_train.py's cached Scenes)
+  run real_split "$PY" scripts/eval_real_split.py "${ck[@]}" -o "$OUT/real_split"
+}
+
+lane1() { budget; eval_real; procedural; adapt_curve; depth_quality; adapt_params; fidelity; }
+lane2() { bench_model; consistency; procedural_consistent; bench; extremes; bench_flythrough; coverage; context_bench; }
 
 [[ $# -gt 0 ]] || { sed -n '2,12p' "$0"; exit 2; }
 for name in "$@"; do
   case $name in
     all) lane1; lane2 ;;
     lane1|lane2|eval_real|procedural|procedural_consistent|adapt_curve|adapt_params|depth_quality|consistency|budget|\
-    bench_model|bench|bench_flythrough|extremes) "$name" ;;
+    bench_model|bench|bench_flythrough|extremes|fidelity|coverage|context_bench|real_split) "$name" ;;
     *) echo "unknown step $name" >&2; exit 2 ;;
   esac
 done
