@@ -25,6 +25,10 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import Tensor
 
+from .pose_math import as_numpy as _np
+from .pose_math import as_tensor as _out
+from .pose_math import centres_of as _centres
+from .pose_math import w2c_from as _w2c_from
 from .support import MAX_SPACINGS, FrameSupport, capture_geometry, frame_support
 from .trajectories import capture_order, classify_layout, interpolate, look_at_point, look_at_w2c, world_up
 
@@ -36,28 +40,6 @@ EXTEND_SPACINGS = 0.25  # "gently beyond" the first and last photo (0.5 showed e
 MAX_PATH_KEYS = 16
 EASE_FRACTION = 0.1  # open paths speed up over the first and slow down over the last tenth
 DENSE = 16  # open paths are sampled this much finer before easing picks the frames
-
-
-def _np(x) -> np.ndarray:
-    if isinstance(x, Tensor):
-        return x.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(x, dtype=np.float64)
-
-
-def _out(x: np.ndarray) -> Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
-
-
-def _centres(w2c: np.ndarray) -> np.ndarray:
-    return -np.einsum("nji,nj->ni", w2c[:, :3, :3], w2c[:, :3, 3])
-
-
-def _w2c_from(R_w2c: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    out = np.zeros(R_w2c.shape[:-2] + (4, 4))
-    out[..., :3, :3] = R_w2c
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R_w2c, centres)
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def eased_positions(frames: int, ramp: float = EASE_FRACTION) -> np.ndarray:

@@ -30,12 +30,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 from torch import Tensor
 
 from pointweave.normalize import MIN_RELATIVE_BASELINE
 
-from .support import capture_geometry, centres_of, forwards_of
+from .pose_math import as_numpy as _np
+from .pose_math import centres_of, forwards_of
+from .support import capture_geometry
 
 __all__ = ["BEHIND_PENALTY", "ContextPlan", "FrameContext", "PointSetCache", "plan_context", "point_set_bytes",
            "view_costs", "scene_depth"]
@@ -43,12 +44,6 @@ __all__ = ["BEHIND_PENALTY", "ContextPlan", "FrameContext", "PointSetCache", "pl
 BEHIND_PENALTY = 10.0
 DUPLICATE_SPACINGS = 0.05
 DEFAULT_MARGIN = 1.0  # in capture spacings: on a ring, the cross-fade spans the whole way between two photos
-
-
-def _np(x) -> np.ndarray:
-    if isinstance(x, Tensor):
-        return x.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(x, dtype=np.float64)
 
 
 def scene_depth(w2c, near: np.ndarray | None = None, far: np.ndarray | None = None) -> float:

@@ -21,31 +21,15 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
-from torch import Tensor
+
+from .pose_math import as_numpy as _np
+from .pose_math import centres_of, forwards_of
 
 __all__ = ["CaptureGeometry", "FrameSupport", "MAX_ANGLE_DEG", "MAX_SPACINGS", "capture_geometry", "frame_support",
            "support_image", "save_support_png"]
 
 MAX_SPACINGS = 1.5
 MAX_ANGLE_DEG = 30.0
-
-
-def _np(x) -> np.ndarray:
-    if isinstance(x, Tensor):
-        return x.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(x, dtype=np.float64)
-
-
-def centres_of(w2c: np.ndarray) -> np.ndarray:
-    """Camera centres ``(N, 3)`` of w2c ``(N, 4, 4)``."""
-    return -np.einsum("nji,nj->ni", w2c[:, :3, :3], w2c[:, :3, 3])
-
-
-def forwards_of(w2c: np.ndarray) -> np.ndarray:
-    """Unit optical axes (OpenCV +z) in the world, ``(N, 3)``."""
-    f = w2c[:, 2, :3]
-    return f / np.maximum(np.linalg.norm(f, axis=-1, keepdims=True), 1e-12)
 
 
 @dataclass

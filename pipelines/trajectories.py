@@ -34,6 +34,11 @@ from pointweave.atomic import atomic_file
 from pointweave.errors import PointWeaveError
 from pointweave.normalize import Similarity
 
+from .pose_math import as_numpy as _np
+from .pose_math import as_tensor as _out
+from .pose_math import centres_of as _centres
+from .pose_math import w2c_from as _w2c_from
+
 __all__ = [
     "CameraPathError",
     "CameraPathFile",
@@ -71,21 +76,6 @@ class CameraPathError(PointWeaveError):
 # ----------------------------------------------------------------------------------------------
 # small geometry helpers (numpy, float64)
 
-def _np(x) -> np.ndarray:
-    if isinstance(x, Tensor):
-        return x.detach().cpu().to(torch.float64).numpy()
-    return np.asarray(x, dtype=np.float64)
-
-
-def _out(x: np.ndarray) -> Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
-
-
-def _centres(w2c: np.ndarray) -> np.ndarray:
-    R, t = w2c[..., :3, :3], w2c[..., :3, 3]
-    return -np.einsum("...ji,...j->...i", R, t)
-
-
 def _forward(w2c: np.ndarray) -> np.ndarray:
     """World direction of each camera's optical axis (+z of OpenCV), ``(..., 3)``."""
     return w2c[..., 2, :3]
@@ -94,14 +84,6 @@ def _forward(w2c: np.ndarray) -> np.ndarray:
 def _up(w2c: np.ndarray) -> np.ndarray:
     """World direction of each camera's up (-y of OpenCV), ``(..., 3)``."""
     return -w2c[..., 1, :3]
-
-
-def _w2c_from(R_w2c: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    out = np.zeros(R_w2c.shape[:-2] + (4, 4))
-    out[..., :3, :3] = R_w2c
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R_w2c, centres)
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def _normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
