@@ -201,7 +201,12 @@ class PointSetCache:
             return self.items[key]
         value = encode()
         self.encoded += 1
+        return self.put(key, value)
+
+    def put(self, key, value):
+        """Keep ``value`` (encoded elsewhere, e.g. the set a PLY export needs) under ``key``; returns it."""
         self.items[key] = value
+        self.items.move_to_end(key)
         first = value[0] if isinstance(value, tuple) else value
         self.sizes[key] = point_set_bytes(first)
         while len(self.items) > 1 and sum(self.sizes.values()) > self.budget:

@@ -74,8 +74,7 @@ class ContextRenderer:
         self.model_timings: dict[str, float] = {}
         self._warned: set = set()
         for key, value in (preset_points or {}).items():
-            cache.get(key, lambda v=value: v)
-            cache.encoded -= 1  # not encoded by this loop
+            cache.put(key, value)
 
     def encoded(self, key: frozenset) -> tuple:
         """``(PointSet, Similarity)`` of a set of the plan, from the cache or encoded now."""
