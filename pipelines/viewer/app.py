@@ -148,6 +148,7 @@ class ViewerApp:
         self.render_thread: threading.Thread | None = None
         self.errors: list[str] = []
         self._lock = threading.Lock()
+        self._draw_lock = threading.RLock()
         self._stopping = False
 
         _quiet_handshake_errors()
@@ -243,6 +244,12 @@ class ViewerApp:
         self.points_visible = True
 
     def _draw_path(self) -> None:
+        # viser runs each GUI callback on its own thread: two redraws at once would update handles the
+        # other one has just removed, so the path is redrawn by one thread at a time
+        with self._draw_lock:
+            self._draw_path_locked()
+
+    def _draw_path_locked(self) -> None:
         scene = self.server.scene
         for h in self.key_frusta:
             h.remove()
