@@ -8,8 +8,29 @@ This package imports ``pointweave`` but never ``pipelines``.
 from __future__ import annotations
 
 import os
+import signal
+import threading
+
+import pycolmap  # noqa: F401  (imported here, once, so the signal handlers can be put back below)
 
 from .errors import IngestError
+
+
+# Importing pycolmap installs glog's failure-signal handler for SIGTERM/SIGINT at the C level, which
+# kills the process without Python's cleanup (a SIGTERM during an ingest left a `.scene.partial.*`
+# folder behind). Re-installing Python's own handlers keeps Ctrl-C/SIGTERM a KeyboardInterrupt (the
+# CLI's handler), so atomic outputs are removed.
+def restore_signal_handlers() -> None:
+    """Put Python's SIGTERM/SIGINT handlers back at the C level (pycolmap's glog replaces them at
+    import and again while mapping)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            handler = signal.getsignal(sig)
+            if handler is not None:
+                signal.signal(sig, handler)
+
+
+restore_signal_handlers()
 
 __all__ = ["IngestError", "ingest_any"]
 

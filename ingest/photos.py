@@ -521,6 +521,9 @@ def reconstruct(
         return _reconstruct(paths, out, config, overwrite, report, source, ordered)
     finally:
         pycolmap.logging.minloglevel = previous_log_level
+        from . import restore_signal_handlers
+
+        restore_signal_handlers()
 
 
 def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite: bool, report: IngestReport,
@@ -548,6 +551,9 @@ def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite:
                 wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)
             if wide is not None and (best is None or wide.num_reg_images() > best.num_reg_images()):
                 best = wide
+        from . import restore_signal_handlers
+
+        restore_signal_handlers()  # mapping re-installs glog's handler; the atomic write below needs Python's
         registered = 0 if best is None else best.num_reg_images()
         if registered < 2:
             raise IngestError(
@@ -587,6 +593,7 @@ def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite:
                 report.warn(f"{source}: some views see no sparse points; their near/far are left unset")
         provenance = {"importer": "photos", "source": source, "matching": mode,
                       "options": report.options}
+        restore_signal_handlers()  # and so does the undistorter
         with atomic_dir(out, overwrite=overwrite) as tmp_out:
             with report.stage("write"):
                 scene = write_scene(tmp_out, posed, provenance, max_size=config.working_size,
