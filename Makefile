@@ -32,7 +32,7 @@ demo: $(STAMP)
 	$(BIN)/python -m pytest -q tests/test_flythrough_demo.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check pointweave ingest pipelines tests scripts
+	$(BIN)/ruff check pointweave ingest synth pipelines tests scripts
 
 clean:
 	rm -rf $(VENV) build *.egg-info

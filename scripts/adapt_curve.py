@@ -4,7 +4,7 @@
 For each real set, a few targets spread along the capture are held out (never a context or target
 view during adaptation); each is scored with its two capture neighbours as context, at the eval
 size (default 256x256), against the nearest-view and forward-splat baselines on the same triplets.
-The model is fine-tuned with :func:`pipelines.adapt.adapt` on the remaining views; scoring runs
+The model is fine-tuned with :func:`pipelines.training.adapt.adapt` on the remaining views; scoring runs
 between steps when the adaptation clock passes each checkpoint and is not charged to the budget.
 With several ``--params`` choices the curve is run once per choice (from the same shipped
 weights), which is how the default choice was picked.
@@ -33,12 +33,12 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from pipelines.adapt import PARAM_GROUPS, AdaptConfig, adapt  # noqa: E402
-from pipelines.baselines import forward_splat, nearest_view  # noqa: E402
-from pipelines.commands._scenes import scene_for  # noqa: E402
-from pipelines.evaluate import _error_map  # noqa: E402  (the grids of `pointweave eval`)
-from pipelines.metrics import psnr, ssim  # noqa: E402
-from pipelines.plots import line_plot  # noqa: E402
+from pipelines.cli.scenes import scene_for  # noqa: E402
+from pipelines.evaluation.baselines import forward_splat, nearest_view  # noqa: E402
+from pipelines.evaluation.evaluate import _error_map  # noqa: E402  (the grids of `pointweave eval`)
+from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
+from pipelines.evaluation.plots import line_plot  # noqa: E402
+from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig, adapt  # noqa: E402
 from pointweave.atomic import atomic_file  # noqa: E402
 from pointweave.images import save_image  # noqa: E402
 from pointweave.pretrained import load_model  # noqa: E402

@@ -32,9 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
-from pipelines.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E402
-from pipelines.commands._scenes import scene_for  # noqa: E402
-from pipelines.metrics import psnr, ssim  # noqa: E402
+from pipelines.cli.scenes import scene_for  # noqa: E402
+from pipelines.evaluation.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E402
+from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
 from pointweave.atomic import atomic_file  # noqa: E402
 from pointweave.model.budget import apply_budget, parse_budget  # noqa: E402
 from pointweave.presets import PointBudget  # noqa: E402

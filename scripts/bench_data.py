@@ -27,9 +27,9 @@ if str(REPO) not in sys.path:
 
 import torch  # noqa: E402
 
-from ingest.procedural import ProceduralConfig, generate_sample  # noqa: E402
-from ingest.procedural_textures import texture_bank  # noqa: E402
-from pipelines.data import PoolDataset, ProceduralDataset, StepSampler, build_pool, collate, make_loader  # noqa: E402
+from pipelines.training.data import PoolDataset, ProceduralDataset, StepSampler, build_pool, collate, make_loader  # noqa: E402
+from synth.scenes import ProceduralConfig, generate_sample  # noqa: E402
+from synth.textures import texture_bank  # noqa: E402
 
 BATCH = 4
 

@@ -45,7 +45,13 @@ def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: st
 
     import torch
 
-    from pipelines.flythrough import FlythroughConfig, choose_chunk, fit_intrinsics, model_for_points, render_frames
+    from pipelines.render.flythrough import (
+        FlythroughConfig,
+        choose_chunk,
+        fit_intrinsics,
+        model_for_points,
+        render_frames,
+    )
     from pointweave.ply import load_ply
 
     points, info = load_ply(ply)
@@ -72,7 +78,7 @@ def model_only_render(ply: str, size: tuple[int, int], repeats: int, checkpoint:
     """Per-frame time of ``PointWeave.render`` alone on the saved PointSet (after one warm-up)."""
     import torch
 
-    from pipelines.flythrough import FlythroughConfig, fit_intrinsics, model_for_points
+    from pipelines.render.flythrough import FlythroughConfig, fit_intrinsics, model_for_points
     from pointweave.cameras import Cameras
     from pointweave.ply import load_ply
 
@@ -110,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(peak_frame(ply, (int(h), int(w)), args.budget, args.checkpoint)))
         return 0
 
-    from pipelines.flythrough import FlythroughConfig, parse_size, run_flythrough
+    from pipelines.render.flythrough import FlythroughConfig, parse_size, run_flythrough
 
     if not TEMPLE.exists():
         print(f"{TEMPLE} not found: the real photo sets live in ../shared/data beside the checkout", file=sys.stderr)

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output", default=None)
     args = parser.parse_args(argv)
 
-    from pipelines.flythrough import FlythroughConfig
+    from pipelines.render.flythrough import FlythroughConfig
     from pipelines.viewer.live import LiveRenderer, LiveSettings
     from pipelines.viewer.progressive import refine_widths
     from pipelines.viewer.source import load_source
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         if TEMPLE.exists():
             source_path = str(TEMPLE)
         else:
-            from ingest.procedural import ProceduralConfig, write_scene
+            from synth.scenes import ProceduralConfig, write_scene
 
             write_scene(3, tmp / "scene", ProceduralConfig(size=(96, 128), regime_weights={"orbit": 1.0},
                                                            supersample=1), num_views=8)

@@ -1,7 +1,7 @@
 """Sanity check of the cached real training Scenes (``scripts/ingest_train.py``) through ``SceneDataset``.
 
-For every cached Scene (or the named ones, or one split of ``pipelines.real_split``): load it, build
-``pipelines.data.SceneDataset`` at ``--size`` (default 64x64), draw ``--items`` items and check the
+For every cached Scene (or the named ones, or one split of ``pipelines.training.real_split``): load it, build
+``pipelines.training.data.SceneDataset`` at ``--size`` (default 64x64), draw ``--items`` items and check the
 shapes, that every tensor is finite, images lie in [0, 1], 0 < near < far, rotations are orthonormal
 and the scale is positive; then draw items from one dataset over all usable Scenes and collate a
 batch. Scenes with too few registered views for the context/target count are reported and left out.
@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from pipelines.data import SceneDataset, collate  # noqa: E402
+from pipelines.training.data import SceneDataset, collate  # noqa: E402
 from pointweave.errors import PointWeaveError  # noqa: E402
 from pointweave.scene import Scene  # noqa: E402
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("scenes", nargs="*", help="capture names (default: every cached Scene)")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--split", choices=("validation", "training"), default=None,
-                        help="only the captures of this split of pipelines.real_split")
+                        help="only the captures of this split of pipelines.training.real_split")
     parser.add_argument("--size", type=_size, default=(64, 64), metavar="WxH")
     parser.add_argument("--items", type=int, default=4, help="items drawn per Scene")
     parser.add_argument("--context", type=int, default=2)
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     cached = sorted(p.name for p in args.cache.glob("*") if (p / "scene.json").is_file())
     names = args.scenes or cached
     if args.split:
-        from pipelines import real_split
+        from pipelines.training import real_split
 
         wanted = real_split.VALIDATION if args.split == "validation" else real_split.TRAINING
         names = [n for n in names if n in wanted]

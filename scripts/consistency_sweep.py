@@ -4,7 +4,7 @@
 For each set, ``--triplets`` neighbour triplets (views i and i+2 as context, i+1 as target,
 spread over the capture like `pointweave eval`) are scored under camera roll, field of view,
 pixel anisotropy and world scale (with and without normalization); the grid and the valid-pixel
-rule are documented in ``pipelines/sweeps.py``. Writes to ``-o``: ``consistency.json``,
+rule are documented in ``pipelines/evaluation/sweeps.py``. Writes to ``-o``: ``consistency.json``,
 ``consistency.csv``, ``per_target.csv``, ``table.txt``, ``psnr_<set>.png``, ``psnr_mean.png``,
 ``ssim_mean.png`` and ``examples/<set>_<entry>_<axis>.png``; prints the table.
 
@@ -44,7 +44,7 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pipelines.sweeps import AXES, METHODS, SweepGrid
+    from pipelines.evaluation.sweeps import AXES, METHODS, SweepGrid
 
     default = SweepGrid()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,9 +70,15 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from pipelines.commands._scenes import scene_for
-    from pipelines.evaluate import photo_set_index
-    from pipelines.sweeps import SweepConfig, format_sweep_table, summarize_sweep, sweep_sets, write_sweep_outputs
+    from pipelines.cli.scenes import scene_for
+    from pipelines.evaluation.evaluate import photo_set_index
+    from pipelines.evaluation.sweeps import (
+        SweepConfig,
+        format_sweep_table,
+        summarize_sweep,
+        sweep_sets,
+        write_sweep_outputs,
+    )
     from pointweave.pretrained import load_model
 
     axes = set(args.axes)
@@ -99,8 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"sets": [str(s) for s in args.sets], "size": list(cfg.size), "methods": list(cfg.methods), "K": cfg.K,
             "grid": grid.to_dict(), "entries": {name: index for name, _, index in sets},
             "model": info.to_dict(), "seconds": time.perf_counter() - t0,
-            "definition": "pipelines/sweeps.py module docstring (roll about the optical axis, focal scale about "
-                          "the principal point, fx/fy factor at constant sqrt(fx fy), world scale before "
+            "definition": "pipelines/evaluation/sweeps.py module docstring (roll about the optical axis, focal scale "
+                          "about the principal point, fx/fy factor at constant sqrt(fx fy), world scale before "
                           "normalization; PSNR/SSIM over valid pixels of the homography-warped GT)"}
     write_sweep_outputs(out, rows, summary, meta)
     print(format_sweep_table(summary))

@@ -17,11 +17,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ingest.procedural import ProceduralConfig
-from pipelines.baselines import forward_splat, nearest_view
-from pipelines.data import ProceduralDataset, collate
-from pipelines.metrics import psnr
+from pipelines.evaluation.baselines import forward_splat, nearest_view
+from pipelines.evaluation.metrics import psnr
+from pipelines.training.data import ProceduralDataset, collate
 from pointweave.pretrained import load_model
+from synth.scenes import ProceduralConfig
 
 
 def main() -> None:

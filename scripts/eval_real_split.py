@@ -1,6 +1,6 @@
 """Score a checkpoint against the shipped weights and the nearest view on the real validation captures.
 
-For every capture in ``pipelines.real_split.VALIDATION`` (Scenes cached by ``scripts/ingest_train.py``)
+For every capture in ``pipelines.training.real_split.VALIDATION`` (Scenes cached by ``scripts/ingest_train.py``)
 and any extra Scene / dataset folders given with ``--sets``: neighbour-view triplets
 (``photo_set_index`` with gap 2: views i and i+2 as context, view i+1 as target), at most
 ``--max-entries`` entries spread over the capture, scored with ``evaluate_scene`` at every
@@ -25,8 +25,8 @@ sys.path.insert(0, str(REPO))
 
 import torch  # noqa: E402
 
-from pipelines.evaluate import EvalConfig, evaluate_scene, photo_set_index, summarize  # noqa: E402
-from pipelines.real_split import VALIDATION  # noqa: E402
+from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene, photo_set_index, summarize  # noqa: E402
+from pipelines.training.real_split import VALIDATION  # noqa: E402
 
 DEFAULT_CACHE = Path("/work/cache/train_scenes")
 CURVE_DIR = REPO / "out" / "real_eval"
@@ -76,7 +76,7 @@ def table(results: dict, sizes: list[int], names: list[str], columns: list[str])
 
 
 def update_curve(step: int, mean_psnr: float, per_capture: dict[str, float], label: str) -> None:
-    from pipelines.plots import line_plot
+    from pipelines.evaluation.plots import line_plot
 
     CURVE_DIR.mkdir(parents=True, exist_ok=True)
     path = CURVE_DIR / "curve.json"
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-o", "--out", type=Path, default=CURVE_DIR / "latest")
     args = p.parse_args(argv)
 
-    from pipelines.commands._scenes import scene_for
+    from pipelines.cli.scenes import scene_for
     from pointweave.pretrained import load_model
     from pointweave.scene import Scene
 

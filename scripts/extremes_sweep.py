@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Extremes sweep: render far outside the training range, count NaN/inf (must be 0), plot PSNR.
 
-The scene is one procedural sample (``ingest.procedural.generate_sample``, 2 context views and
+The scene is one procedural sample (``synth.scenes.generate_sample``, 2 context views and
 1 target, photometric effects off so the GT is exact at every size) encoded at ``--size``. Axes:
 
 =====================  ===============================  ============================================
@@ -18,8 +18,8 @@ axis                   values                           reference for PSNR
 =====================  ===============================  ============================================
 
 World scale multiplies every camera centre, near and far before normalization (the world
-scaled about its origin; ``pipelines.sweeps.scale_w2c``). Target-camera changes, the warp and
-the valid-pixel mask are those of ``pipelines/sweeps.py``. Non-finite values are counted in the
+scaled about its origin; ``pipelines.evaluation.sweeps.scale_w2c``). Target-camera changes, the warp and
+the valid-pixel mask are those of ``pipelines/evaluation/sweeps.py``. Non-finite values are counted in the
 encoded points (positions, depths) and in the render (image, depth). Writes ``extremes.json``,
 ``table.txt``, ``extremes_<axis>.png`` and ``extremes.png`` (all axes) to ``-o``; exits 1 if any
 NaN or inf was produced.
@@ -75,7 +75,7 @@ class CaseResult:
 
 
 def _clean_sample(seed: int, size: int, fov: float | None = None):
-    from ingest.procedural import PhotometricConfig, ProceduralConfig, generate_sample
+    from synth.scenes import PhotometricConfig, ProceduralConfig, generate_sample
 
     clean = PhotometricConfig(0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0)
     kwargs = {} if fov is None else {"fov_range_deg": (fov, fov)}
@@ -86,7 +86,7 @@ def _clean_sample(seed: int, size: int, fov: float | None = None):
 def _views(sample, world_scale: float = 1.0, normalize: bool = True):
     """Context Views ``(1, 2)``, target Cameras ``(1, 1)`` and target GT ``(1, 3, H, W)`` of a sample,
     its world scaled by ``world_scale`` before (optional) LagerNVS normalization."""
-    from pipelines.sweeps import scale_w2c
+    from pipelines.evaluation.sweeps import scale_w2c
     from pointweave.cameras import Cameras
     from pointweave.normalize import normalize_poses
     from pointweave.views import Views
@@ -111,7 +111,7 @@ def _nonfinite(*tensors: Tensor) -> int:
 
 
 def _psnr(pred: Tensor, gt: Tensor, mask: Tensor | None = None) -> float | None:
-    from pipelines.metrics import psnr
+    from pipelines.evaluation.metrics import psnr
 
     if not torch.isfinite(pred).all():
         return None
@@ -144,8 +144,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from tqdm import tqdm
 
-    from pipelines.plots import line_plot_image, panel_grid, save_png
-    from pipelines.sweeps import Setting, transform_cameras, warp_to_camera
+    from pipelines.evaluation.plots import line_plot_image, panel_grid, save_png
+    from pipelines.evaluation.sweeps import Setting, transform_cameras, warp_to_camera
     from pointweave.atomic import atomic_file
     from pointweave.cameras import Cameras
     from pointweave.pretrained import load_model
@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
             xticks = [(r.value, r.label) for r in rs]
         style = None
         if axis == "bf16":
-            from pipelines.plots import PlotStyle
+            from pipelines.evaluation.plots import PlotStyle
 
             style = PlotStyle(width=1000, font_scale=0.33)
         img = line_plot_image(series, f"{axis}: NaN/inf = {sum(r.nonfinite for r in rs)}", AXIS_LABELS[axis],

@@ -29,11 +29,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipelines.evaluate import EvalConfig, evaluate_scene  # noqa: E402
-from pipelines.flythrough import FlythroughConfig, parse_size, run_flythrough, working_size  # noqa: E402
-from pipelines.frame_sinks import read_png_frames  # noqa: E402
-from pipelines.metrics import psnr, ssim  # noqa: E402
-from pipelines.trajectories import save_cameras_json  # noqa: E402
+from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene  # noqa: E402
+from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
+from pipelines.render.flythrough import FlythroughConfig, parse_size, run_flythrough, working_size  # noqa: E402
+from pipelines.render.frame_sinks import read_png_frames  # noqa: E402
+from pipelines.render.trajectories import save_cameras_json  # noqa: E402
 from pointweave.normalize import Similarity  # noqa: E402
 from pointweave.scene import SCENE_FILE, Scene  # noqa: E402
 from pointweave.views import fit_image, fit_intrinsics  # noqa: E402

@@ -18,9 +18,9 @@ from badinput_corpus import build_corpus, image_corpus  # noqa: E402
 def main() -> None:
     import torch
 
-    from ingest.procedural import ProceduralConfig, write_scene
     from pointweave.checkpoint import save_checkpoint
     from pointweave.model import PointWeave
+    from synth.scenes import ProceduralConfig, write_scene
 
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "tests" / "corpus"
     good = root / "good"

@@ -41,7 +41,7 @@ echo "== 2/2 pointweave flythrough (pycolmap ingest, per-frame context, $FRAMES 
 
 "$PY" - "$OUT/demo.mp4" <<'PY'
 import sys
-from pipelines.video import read_video_info
+from pipelines.render.video import read_video_info
 info = read_video_info(sys.argv[1])
 print(f"check: {sys.argv[1]}: {info['frames']} frames, {info['codec']}, {info['width']}x{info['height']} "
       f"at {info['fps']:g} fps")

@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # runnable from a checkout without installing
     sys.path.insert(0, str(REPO))
 
-from ingest.procedural import write_photo_folder  # noqa: E402
+from synth.scenes import write_photo_folder  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,7 +45,7 @@ def main() -> None:
     parser.add_argument("--previous", type=Path, default=None,
                         help="shipped weights the first run started from: their stages come first (their run "
                              "folders need not exist any more)")
-    parser.add_argument("--data", default="procedural only (ingest/procedural.py); no real photo set",
+    parser.add_argument("--data", default="procedural only (synth/scenes.py); no real photo set",
                         help="what the stages trained on")
     args = parser.parse_args()
     final = load_checkpoint(args.runs[-1] / "last.pt")

@@ -12,7 +12,7 @@ from pointweave.errors import PointWeaveError
 
 @pytest.fixture(scope="module")
 def scene_dir(tmp_path_factory):
-    from ingest.procedural import ProceduralConfig, write_scene
+    from synth.scenes import ProceduralConfig, write_scene
 
     root = tmp_path_factory.mktemp("adapt") / "scene"
     write_scene(11, root, ProceduralConfig(size=(32, 32)), num_views=5)
@@ -20,7 +20,7 @@ def scene_dir(tmp_path_factory):
 
 
 def test_renderer_adaptation_freezes_the_backbone_and_moves_the_decoder(scene_dir):
-    from pipelines.adapt import AdaptConfig, adapt
+    from pipelines.training.adapt import AdaptConfig, adapt
     from pointweave.model import PointWeave
     from pointweave.scene import Scene
 
@@ -39,7 +39,7 @@ def test_renderer_adaptation_freezes_the_backbone_and_moves_the_decoder(scene_di
 
 
 def test_too_few_views_outside_the_holdout_is_refused(scene_dir):
-    from pipelines.adapt import AdaptConfig, adapt
+    from pipelines.training.adapt import AdaptConfig, adapt
     from pointweave.model import PointWeave
     from pointweave.scene import Scene
 

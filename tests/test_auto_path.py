@@ -13,9 +13,9 @@ from conftest import shared_set
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pipelines.auto_path import auto_path, azimuth_gap_deg, path_order, supported_run
-from pipelines.support import MAX_ANGLE_DEG, MAX_SPACINGS, capture_geometry, frame_support, support_image
-from pipelines.trajectories import look_at_w2c
+from pipelines.render.auto_path import auto_path, azimuth_gap_deg, path_order, supported_run
+from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS, capture_geometry, frame_support, support_image
+from pipelines.render.trajectories import look_at_w2c
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from path_coverage import synthetic_arc  # noqa: E402
@@ -142,7 +142,7 @@ def test_auto_stays_supported_on_every_real_set(real_cameras, name):
 
 @given(st.integers(2, 400))
 def test_eased_positions_start_and_stop_gently(frames):
-    from pipelines.auto_path import eased_positions
+    from pipelines.render.auto_path import eased_positions
 
     u = eased_positions(frames)
     assert u[0] == 0.0 and u[-1] == pytest.approx(1.0) and np.all(np.diff(u) >= 0)

@@ -12,9 +12,9 @@ from pointweave.images import load_image
 
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory):
-    from ingest.procedural import ProceduralConfig, write_scene
     from pointweave.checkpoint import save_checkpoint
     from pointweave.model import PointWeave
+    from synth.scenes import ProceduralConfig, write_scene
 
     root = tmp_path_factory.mktemp("corpus")
     good_scene = root / "good_scene"

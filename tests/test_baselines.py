@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from pipelines.baselines import camera_distance, fill_holes, forward_splat, nearest_view
+from pipelines.evaluation.baselines import camera_distance, fill_holes, forward_splat, nearest_view
 from pointweave.cameras import Cameras
 
 H = W = 48

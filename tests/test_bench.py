@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipelines.bench import PeakMemory, pareto_front, pick_within_budget
 from pipelines.cli import main
+from pipelines.evaluation.bench import PeakMemory, pareto_front, pick_within_budget
 from pointweave.errors import PointWeaveError
 
 
@@ -23,7 +23,7 @@ def _setting(preset="cpu", size=128, budget="stride4", K=20, psnr=20.0, ms=100.0
 
 @pytest.fixture(scope="module")
 def scene_dir(tmp_path_factory):
-    from ingest.procedural import ProceduralConfig, write_scene
+    from synth.scenes import ProceduralConfig, write_scene
 
     path = tmp_path_factory.mktemp("bench") / "scene"
     write_scene(3, path, ProceduralConfig(size=(32, 32)), num_views=4)

@@ -11,8 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ingest.procedural import ProceduralConfig, Sample, generate_sample, write_scene
-from pipelines.data import (
+from pipelines.training.data import (
     LoaderBatchFn,
     PoolDataset,
     ProceduralDataset,
@@ -27,6 +26,7 @@ from pipelines.data import (
 from pointweave.cameras import camera_centers, project, unproject_depth
 from pointweave.errors import PointWeaveError
 from pointweave.normalize import CAMERA_SCALE_MULTIPLIER
+from synth.scenes import ProceduralConfig, Sample, generate_sample, write_scene
 
 CFG = ProceduralConfig(size=(24, 32), num_context=2, num_target=2, supersample=1)
 

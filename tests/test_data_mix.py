@@ -1,4 +1,4 @@
-"""Mixed real + procedural training data (pipelines.data_mix), on small procedural Scenes in tmp_path."""
+"""Mixed real + procedural training data (pipelines.training.data_mix), on small procedural Scenes in tmp_path."""
 
 from __future__ import annotations
 
@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from ingest.procedural import ProceduralConfig, write_scene
-from pipelines.data import ProceduralDataset, SceneDataset, collate
-from pipelines.data_mix import (
+from pipelines.training.data import ProceduralDataset, SceneDataset, collate
+from pipelines.training.data_mix import (
     MixedDataset,
     PhotometricJitter,
     find_scenes,
@@ -21,6 +20,7 @@ from pipelines.data_mix import (
 )
 from pointweave.errors import SceneError
 from pointweave.scene import Scene
+from synth.scenes import ProceduralConfig, write_scene
 
 SIZE = (24, 32)
 CFG = ProceduralConfig(size=SIZE, num_context=2, num_target=2, supersample=1)
@@ -146,7 +146,7 @@ def test_order_scene_reorders_a_shuffled_scene(scene_root):
 
 
 def test_train_command_builds_the_mix(scene_root):
-    from pipelines.commands import train as train_cmd
+    from pipelines.cli import train as train_cmd
 
     parser = argparse.ArgumentParser()
     train_cmd.add_arguments(parser)
@@ -161,7 +161,7 @@ def test_train_command_builds_the_mix(scene_root):
 def test_training_log_keeps_its_columns_when_a_loss_is_missing(tmp_path):
     import csv
 
-    from pipelines.train import _append_csv
+    from pipelines.training.train import _append_csv
 
     path = tmp_path / "log.csv"
     _append_csv(path, {"step": 1, "loss": 0.5, "context_inv_depth_l1": 0.1, "lr": 1e-4})

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from pipelines.evaluate import load_index, photo_set_index, summarize
+from pipelines.evaluation.evaluate import load_index, photo_set_index, summarize
 from pointweave.errors import PointWeaveError
 
 
@@ -61,11 +61,11 @@ def test_summary_averages_targets_then_entries_then_scenes():
 
 @pytest.mark.slow
 def test_eval_command_end_to_end_on_a_procedural_scene(tmp_path, capsys):
-    from ingest.procedural import ProceduralConfig, write_scene
     from pipelines.cli import main
-    from pipelines.metrics import psnr
+    from pipelines.evaluation.metrics import psnr
     from pointweave.scene import Scene
     from pointweave.views import prepare_views
+    from synth.scenes import ProceduralConfig, write_scene
 
     write_scene(3, tmp_path / "scene", ProceduralConfig(size=(32, 32)), num_views=4)
     out = tmp_path / "eval"
@@ -85,7 +85,7 @@ def test_eval_command_end_to_end_on_a_procedural_scene(tmp_path, capsys):
     # the nearest-view score in the CSV is the metric on the same images, entry by entry
     import csv
 
-    from pipelines.baselines import nearest_view
+    from pipelines.evaluation.baselines import nearest_view
 
     scene = Scene.load(tmp_path / "scene")
     ctx, tgt, _ = prepare_views(scene, [0, 2], [1], size=(32, 32))

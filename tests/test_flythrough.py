@@ -13,9 +13,8 @@ import torch
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from ingest.procedural import ProceduralConfig, write_scene
 from pipelines.cli import main
-from pipelines.flythrough import (
+from pipelines.render.flythrough import (
     FlythroughConfig,
     FlythroughError,
     choose_chunk,
@@ -26,12 +25,13 @@ from pipelines.flythrough import (
     trajectory_cameras,
     working_size,
 )
-from pipelines.trajectories import CameraPathError, load_cameras_json
-from pipelines.video import read_video_info
+from pipelines.render.trajectories import CameraPathError, load_cameras_json
+from pipelines.render.video import read_video_info
 from pointweave.errors import OutputExistsError
 from pointweave.normalize import Similarity
 from pointweave.scene import Scene
 from pointweave.views import fit_image
+from synth.scenes import ProceduralConfig, write_scene
 
 FRAMES = 6
 SIZE = "40x32"  # W x H: non-square, so a swapped axis would show
@@ -123,7 +123,7 @@ def test_existing_output_refused(flythrough, scene_dir, capsys):
 
 
 def test_interrupt_leaves_no_partial_video(scene_dir, tmp_path, monkeypatch):
-    import pipelines.flythrough as fly
+    import pipelines.render.flythrough as fly
 
     real = fly.ContextRenderer.frames
 
@@ -144,7 +144,7 @@ def test_interrupt_leaves_no_partial_video(scene_dir, tmp_path, monkeypatch):
     ("zigzag", "unknown trajectory"), ("path.txt", "unknown trajectory"), ("nan.json", "finite number, got nan"),
     ("other.json", "unknown trajectory format")])
 def test_bad_trajectories_fail_before_any_work(scene_dir, tmp_path, trajectory, message, monkeypatch):
-    import pipelines.flythrough as fly
+    import pipelines.render.flythrough as fly
 
     (tmp_path / "nan.json").write_text(json.dumps({"render_height": 32, "render_width": 32, "camera_path": [
         {"camera_to_world": [float("nan")] + [0.0] * 15, "fov": 50}]}))
@@ -169,7 +169,7 @@ def test_output_must_be_mp4(scene_dir, tmp_path):
 
 
 def test_pointweave_cameras_file_is_refitted_to_size(tmp_path):
-    from pipelines.trajectories import save_cameras_json
+    from pipelines.render.trajectories import save_cameras_json
 
     sim = Similarity(torch.eye(3, dtype=torch.float64), torch.tensor([1.0, 0, 0], dtype=torch.float64), 2.0)
     w2c = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
@@ -206,7 +206,7 @@ def test_working_size_keeps_aspect_on_the_grid(h, w, long_side):
 @given(H=st.integers(1, 2160), W=st.integers(1, 3840), K=st.integers(1, 64), budget=st.floats(1, 16384),
        preset=st.integers(256, 65536))
 def test_render_chunk_fits_the_budget(H, W, K, budget, preset):
-    from pipelines.flythrough import BYTES_PER_PIXEL_CANDIDATE
+    from pipelines.render.flythrough import BYTES_PER_PIXEL_CANDIDATE
 
     chunk = choose_chunk(H, W, K, budget, preset)
     assert 1 <= chunk <= max(256, preset)
@@ -278,7 +278,7 @@ def test_signal_mid_video_removes_partial_outputs(scene_dir, tmp_path, sig):
 
 def test_ingested_scene_is_reused_only_for_its_own_input(scene_dir, tmp_path, monkeypatch):
     import ingest
-    from pipelines.flythrough import resolve_scene
+    from pipelines.render.flythrough import resolve_scene
 
     photos = tmp_path / "photos"
     photos.mkdir()
@@ -343,7 +343,7 @@ def test_export_ply_point_budget_flag(scene_dir, tmp_path, capsys):
 
 def test_render_flags_reach_the_config():
     from pipelines.cli import build_parser
-    from pipelines.commands._model_args import config_from_args
+    from pipelines.cli.model_args import config_from_args
 
     args = build_parser().parse_args(["flythrough", "in", "-o", "o.mp4", "--k-min", "5", "--point-budget", "stride8"])
     cfg = config_from_args(args)

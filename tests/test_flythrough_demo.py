@@ -13,7 +13,7 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from pipelines.video import read_video_info
+from pipelines.render.video import read_video_info
 
 REPO = Path(__file__).resolve().parents[1]
 

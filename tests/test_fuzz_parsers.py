@@ -149,7 +149,7 @@ def test_colmap_text_model(text):
          matrix_like, st.lists(numbers, min_size=16, max_size=16)), "fov": numbers, "aspect": numbers}),
          max_size=3)})))
 def test_camera_path_json(tmp_path_factory, doc):
-    from pipelines.trajectories import load_camera_path
+    from pipelines.render.trajectories import load_camera_path
 
     path = tmp_path_factory.mktemp("cp") / "camera_path.json"
     path.write_text(json.dumps(doc))
@@ -178,11 +178,11 @@ def test_scene_json(tmp_path_factory, views, version):
 def exported_ply(tmp_path_factory):
     import torch
 
-    from ingest.procedural import ProceduralConfig, write_scene
     from pointweave.model import PointWeave
     from pointweave.ply import save_ply
     from pointweave.scene import Scene
     from pointweave.views import prepare_views
+    from synth.scenes import ProceduralConfig, write_scene
 
     root = tmp_path_factory.mktemp("ply")
     write_scene(2, root / "scene", ProceduralConfig(size=(32, 32)), num_views=3)

@@ -36,7 +36,7 @@ def _no_temporaries(folder: Path) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from ingest.procedural import ProceduralConfig, write_scene
+    from synth.scenes import ProceduralConfig, write_scene
 
     root = tmp_path_factory.mktemp("interrupt") / "scene"
     write_scene(4, root, ProceduralConfig(size=(32, 32)), num_views=4)
@@ -62,8 +62,8 @@ def test_export_ply_is_complete_or_absent(scene, tmp_path, delay):
 @pytest.mark.slow
 @pytest.mark.parametrize("delay", sorted(random.Random(8).uniform(2.0, 9.0) for _ in range(2)))
 def test_ingest_is_complete_or_absent(tmp_path, delay):
-    from ingest.procedural import write_photo_folder
     from pointweave.scene import Scene
+    from synth.scenes import write_photo_folder
 
     photos = tmp_path / "photos"
     write_photo_folder(0, photos, num_photos=8, size=(120, 160))

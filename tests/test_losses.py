@@ -10,9 +10,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import pipelines.losses as losses
-from pipelines.losses import LossConfig, NVSLoss, PerceptualLoss, inverse_depth_l1
-from pipelines.metrics import VGG16_HUB_NAME, _vgg16_features
+import pipelines.training.losses as losses
+from pipelines.evaluation.metrics import VGG16_HUB_NAME, _vgg16_features
+from pipelines.training.losses import LossConfig, NVSLoss, PerceptualLoss, inverse_depth_l1
 from pointweave.errors import CheckpointError
 
 
@@ -44,7 +44,7 @@ def fake_batch(B=2, T=1, H=32, W=32, requires_grad=True):
 
 
 def test_falls_back_to_ssim_without_weights_and_says_so_once(caplog):
-    with caplog.at_level(logging.WARNING, logger="pipelines.losses"):
+    with caplog.at_level(logging.WARNING, logger="pipelines.training.losses"):
         a, b = PerceptualLoss(), PerceptualLoss()
     assert a.kind == b.kind == "ssim" and a.vgg is None
     assert sum("using an SSIM loss" in r.message for r in caplog.records) == 1

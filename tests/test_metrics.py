@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.metrics import structural_similarity
 
-from pipelines.metrics import LPIPSVGG, find_lpips_heads, image_metrics, load_lpips_vgg, psnr, ssim
+from pipelines.evaluation.metrics import LPIPSVGG, find_lpips_heads, image_metrics, load_lpips_vgg, psnr, ssim
 
 
 def skimage_ssim(pred: np.ndarray, gt: np.ndarray) -> float:

@@ -14,12 +14,12 @@ from conftest import shared_set
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ingest.procedural import ProceduralConfig, write_scene
-from pipelines.context_choice import PointSetCache, plan_context, point_set_bytes, view_costs
-from pipelines.flythrough import FlythroughConfig, FlythroughError, output_paths, run_flythrough
-from pipelines.frame_sinks import read_png_frames
-from pipelines.trajectories import load_cameras_json, look_at_w2c, save_camera_path
+from pipelines.render.context_choice import PointSetCache, plan_context, point_set_bytes, view_costs
+from pipelines.render.flythrough import FlythroughConfig, FlythroughError, output_paths, run_flythrough
+from pipelines.render.frame_sinks import read_png_frames
+from pipelines.render.trajectories import load_cameras_json, look_at_w2c, save_camera_path
 from pointweave.scene import Scene
+from synth.scenes import ProceduralConfig, write_scene
 
 UP = np.array([0.0, -1.0, 0.0])
 
@@ -216,7 +216,7 @@ def test_a_path_off_the_photos_warns(scene_dir, tmp_path):
 
 
 def test_interrupt_leaves_no_png_folder(scene_dir, tmp_path, monkeypatch):
-    import pipelines.flythrough as fly
+    import pipelines.render.flythrough as fly
 
     real = fly.ContextRenderer.frames
 

@@ -13,7 +13,10 @@ import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ingest.procedural import (
+from pointweave.cameras import Cameras, camera_centers, project, unproject_depth
+from pointweave.images import load_image
+from pointweave.scene import Scene, validate_pose
+from synth.scenes import (
     REGIMES,
     PhotometricConfig,
     ProceduralConfig,
@@ -23,9 +26,6 @@ from ingest.procedural import (
     write_photo_folder,
     write_scene,
 )
-from pointweave.cameras import Cameras, camera_centers, project, unproject_depth
-from pointweave.images import load_image
-from pointweave.scene import Scene, validate_pose
 
 SMALL = (24, 32)
 

@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ingest.procedural_raycast import Primitives, cast
+from synth.raycast import Primitives, cast
 
 
 def _rot_y(angle: float) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ingest.procedural import photo_folder_cameras, write_photo_folder
+from synth.scenes import photo_folder_cameras, write_photo_folder
 
 pycolmap = pytest.importorskip("pycolmap")
 

@@ -1,4 +1,4 @@
-"""Consistency sweeps (pipelines/sweeps.py) and the chart helper (pipelines/plots.py)."""
+"""Consistency sweeps (pipelines/evaluation/sweeps.py) and the chart helper (pipelines/evaluation/plots.py)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from conftest import shared_set
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pipelines.evaluate import EvalConfig, evaluate_scene, photo_set_index
-from pipelines.plots import line_plot, log_ticks, nice_ticks, scatter_plot
-from pipelines.sweeps import (
+from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene, photo_set_index
+from pipelines.evaluation.plots import line_plot, log_ticks, nice_ticks, scatter_plot
+from pipelines.evaluation.sweeps import (
     Setting,
     SweepConfig,
     SweepGrid,
@@ -193,7 +193,7 @@ def test_world_scale_leaves_normalized_cameras_invariant_and_changes_raw_ones(tm
 
 @pytest.mark.shared_data
 def test_world_scale_invariance_on_real_middlebury_cameras(tmp_path):
-    from pipelines.commands._scenes import scene_for
+    from pipelines.cli.scenes import scene_for
 
     scene = scene_for(shared_set("middlebury_templeRing"), tmp_path / "cache")
     _check_scale_invariance(scene, [10, 12], [11], (64, 64))

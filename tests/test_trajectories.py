@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
-from pipelines import trajectories as T
+from pipelines.render import trajectories as T
 from pointweave.cameras import camera_centers, project
 from pointweave.errors import PointWeaveError
 from pointweave.normalize import Similarity

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipelines.video import VideoWriter, contact_sheet, read_video_info, save_contact_sheet
+from pipelines.render.video import VideoWriter, contact_sheet, read_video_info, save_contact_sheet
 from pointweave.errors import OutputExistsError
 from pointweave.images import load_image
 

@@ -19,9 +19,8 @@ import numpy as np
 import pytest
 import torch
 
-from ingest.procedural import ProceduralConfig, write_scene
-from pipelines.flythrough import FlythroughConfig, run_flythrough
-from pipelines.trajectories import (
+from pipelines.render.flythrough import FlythroughConfig, run_flythrough
+from pipelines.render.trajectories import (
     CameraPathError,
     camera_path_fps,
     load_cameras_json,
@@ -33,6 +32,7 @@ from pipelines.viewer.overlay import SupportReading, tint
 from pipelines.viewer.path_editor import PathModel
 from pipelines.viewer.progressive import ProgressiveLoop, refine_widths
 from pointweave.normalize import Similarity
+from synth.scenes import ProceduralConfig, write_scene
 
 GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -349,7 +349,7 @@ def test_live_view_cross_fades_where_the_set_changes(source):
     across a switch changes the picture a little at a time."""
     live = LiveRenderer(source.model, source.scene, source.similarity, source.encode_size, source.capture_w2c,
                         source.names, source.depth, source.cache, preset_points=source.preset_points)
-    from pipelines.trajectories import interpolate
+    from pipelines.render.trajectories import interpolate
     from pipelines.viewer.live import intrinsics_for
 
     path, _ = interpolate(source.capture_w2c, torch.eye(3, dtype=torch.float64), 60)  # through every photo
@@ -368,7 +368,7 @@ def test_live_view_cross_fades_where_the_set_changes(source):
 
 def test_featured_ply_renders_live_and_through_the_render_button_path(scene_dir, tmp_path):
     from pipelines.cli import main
-    from pipelines.flythrough import run_render
+    from pipelines.render.flythrough import run_render
     from pipelines.viewer.source import load_source
 
     ply = tmp_path / "p.ply"

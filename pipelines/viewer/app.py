@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS
 from pointweave.errors import PointWeaveError
 
-from ..support import MAX_ANGLE_DEG, MAX_SPACINGS
 from .live import LiveRenderer, LiveSettings, RenderResult
 from .overlay import tint
 from .path_editor import PathModel
@@ -201,7 +201,7 @@ class ViewerApp:
 
     # ------------------------------------------------------------------ scene
     def _build_scene(self) -> None:
-        from ..trajectories import world_up
+        from pipelines.render.trajectories import world_up
 
         src, scene = self.source, self.server.scene
         w2c = src.capture_w2c.numpy()
@@ -514,7 +514,7 @@ class ViewerApp:
             client.camera.fov = fov
 
     def _video_size(self) -> None:
-        from ..flythrough import parse_size
+        from pipelines.render.flythrough import parse_size
 
         self.path.size = parse_size(self.g_size.value)
         self._draw_path()
@@ -608,7 +608,7 @@ class ViewerApp:
                           context=views if views >= 2 else None, fixed_context=False, scene_dir=None)
 
         def job() -> None:
-            from ..flythrough import run_flythrough, run_render
+            from pipelines.render.flythrough import run_flythrough, run_render
 
             t0 = time.perf_counter()
             try:

@@ -2,8 +2,8 @@
 
 :class:`LiveRenderer` is the viewer's per-camera entry point: ``plan_context(camera[None], capture, V)``
 names the views that serve the camera (the cheapest set; the fly-through's cross-fade is a video
-feature, a still view switches set at once), :class:`~pipelines.context_render.ContextRenderer` renders
-it from the :class:`~pipelines.context_choice.PointSetCache` shared by every request and browser tab.
+feature, a still view switches set at once), :class:`~pipelines.render.context_render.ContextRenderer` renders
+it from the :class:`~pipelines.render.context_choice.PointSetCache` shared by every request and browser tab.
 A saved point set (a featured PLY) renders from its one set instead.
 
 Renders are cancellable: ``cancelled()`` is polled after every stage of every pixel chunk of the model's
@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pipelines.render.context_choice import DEFAULT_MARGIN, ContextPlan, PointSetCache, plan_context
+from pipelines.render.support import CaptureGeometry, capture_geometry
 from pointweave.cameras import Cameras
 
-from ..context_choice import DEFAULT_MARGIN, ContextPlan, PointSetCache, plan_context
-from ..support import CaptureGeometry, capture_geometry
 from .overlay import SupportReading, read_support
 
 __all__ = ["LiveRenderer", "LiveSettings", "RenderCancelled", "RenderResult", "intrinsics_for", "view_size"]
@@ -109,7 +109,7 @@ class LiveRenderer:
         encode_size: ``(H, W)`` context views are encoded at.
         capture_w2c: ``(N, 4, 4)`` capture cameras in the viewer's frame.
         names: the capture views' names.
-        depth: typical scene depth (:func:`~pipelines.context_choice.scene_depth`).
+        depth: typical scene depth (:func:`~pipelines.render.context_choice.scene_depth`).
         cache: the encode cache shared by every request.
         preset_points: ``{set key: (PointSet, Similarity)}`` already encoded (put in the cache).
         fixed_points: a saved point set (and its similarity) to render every camera from instead.
@@ -119,7 +119,7 @@ class LiveRenderer:
     def __init__(self, model, scene, similarity, encode_size: tuple[int, int], capture_w2c: Tensor,
                  names: list[str], depth: float, cache: PointSetCache, preset_points: dict | None = None,
                  fixed_points: tuple | None = None, device: str = "cpu", settings: LiveSettings | None = None):
-        from ..context_render import ContextRenderer
+        from pipelines.render.context_render import ContextRenderer
 
         self.model, self.scene, self.similarity = model, scene, similarity
         self.capture_w2c = capture_w2c.to(torch.float64)

@@ -1,6 +1,6 @@
 """The support overlay: how far the live camera is from what the photos saw.
 
-The measure is the fly-through's (:mod:`pipelines.support`): distance to the nearest capture camera in
+The measure is the fly-through's (:mod:`pipelines.render.support`): distance to the nearest capture camera in
 capture spacings and the angle to its view. ``level`` is ``max(distance / MAX_SPACINGS, angle /
 MAX_ANGLE_DEG)``: at most 1 inside the bounds the fly-through warns at. The tint leaves a supported
 view untouched but for a thin green frame, and turns an unsupported one red in proportion to how far out
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..support import MAX_ANGLE_DEG, MAX_SPACINGS, CaptureGeometry, frame_support
+from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS, CaptureGeometry, frame_support
 
 __all__ = ["SupportReading", "read_support", "tint"]
 

@@ -2,7 +2,7 @@
 
 A path is a list of keyframes (OpenCV w2c in the viewer's frame, a vertical FOV, the view's aspect), a
 duration, a frame rate, a loop flag and a render size. Its frames are the fly-through's interpolation
-through the keyframes (:func:`pipelines.trajectories.interpolate`: C2 centres, rotation spline, monotone
+through the keyframes (:func:`pipelines.render.trajectories.interpolate`: C2 centres, rotation spline, monotone
 FOV), ``round(fps * seconds)`` of them, so what the editor previews is what ``pointweave flythrough
 --trajectory camera_path.json`` renders.
 
@@ -23,9 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pipelines.render.trajectories import CameraPathError, interpolate, read_camera_path, save_camera_path
 from pointweave.normalize import Similarity
-
-from ..trajectories import CameraPathError, interpolate, read_camera_path, save_camera_path
 
 __all__ = ["Keyframe", "PathModel", "MAX_LOADED_KEYS"]
 
@@ -166,7 +165,7 @@ class PathModel:
         """A path from a nerfstudio ``camera_path.json`` (either viewer's) in the input world.
 
         Its keyframes when it has them; else up to :data:`MAX_LOADED_KEYS` of its frames, evenly spread.
-        Raises :class:`~pipelines.trajectories.CameraPathError` (one line naming the file).
+        Raises :class:`~pipelines.render.trajectories.CameraPathError` (one line naming the file).
         """
         cp = read_camera_path(path, similarity=similarity)
         H, W = cp.size

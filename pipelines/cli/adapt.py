@@ -1,0 +1,56 @@
+"""`pointweave adapt`: fine-tune the model on one scene's own photos within a time budget."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+HELP = "Adapt the model to one posed scene (leave-one-out fine-tuning for N seconds); writes a checkpoint."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.cli.model_args import add_model_arguments, size_type
+    from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig
+
+    d = AdaptConfig()
+    parser.add_argument("scene", help="a Scene folder (or a dataset folder `pointweave ingest` can import)")
+    parser.add_argument("-o", "--out", required=True, help="the adapted checkpoint (.pt)")
+    parser.add_argument("--seconds", type=float, default=d.seconds, help="time budget (default %(default)s s)")
+    parser.add_argument("--params", choices=list(PARAM_GROUPS), default=d.params,
+                        help="what to fine-tune (default: %(default)s)")
+    parser.add_argument("--lr", type=float, default=d.lr)
+    parser.add_argument("--size", type=size_type, default=d.size, metavar="WxH", help="training crop size")
+    parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    add_model_arguments(parser, point_budget=False, k_min=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.scenes import scene_for
+    from pipelines.training.adapt import AdaptConfig, adapt
+    from pointweave.atomic import check_output
+    from pointweave.checkpoint import save_checkpoint
+    from pointweave.errors import PointWeaveError
+    from pointweave.pretrained import load_model
+
+    out = check_output(args.out, args.overwrite)
+    try:
+        holdout = [int(v) for v in args.holdout.split(",") if v.strip()]
+    except ValueError:
+        raise PointWeaveError(f"--holdout must be comma-separated view indices, got {args.holdout!r}") from None
+    scene = scene_for(Path(args.scene), out.parent / ".pointweave_scenes")
+    model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
+                             seed=args.seed)
+    cfg = AdaptConfig(seconds=args.seconds, params=args.params, lr=args.lr, size=tuple(args.size),
+                      holdout=holdout, max_steps=args.max_steps, seed=args.seed)
+    log = adapt(model, scene, cfg, device=args.device)
+    provenance = {"adapted_on": str(scene.root), "seconds": log[-1]["seconds"] if log else 0.0,
+                  "steps": len(log), "params": cfg.params, "holdout": holdout,
+                  "base_checkpoint": str(info.checkpoint) if info.checkpoint else None,
+                  "base_trained": bool(info.trained)}
+    save_checkpoint(out, model.state_dict(), info.preset, model.cfg.to_dict(), provenance=provenance)
+    print(json.dumps({"checkpoint": str(out), **provenance,
+                      "final_loss": log[-1]["loss"] if log else None}))
+    return 0

@@ -1,0 +1,98 @@
+"""`pointweave eval`: the paper's protocol with the baselines, on Scene folders or dataset folders."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+HELP = "Evaluate PSNR/SSIM/LPIPS of the model and the baselines on scenes (Scene or dataset folders)."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.cli.model_args import add_model_arguments, size_type
+    from pipelines.evaluation.evaluate import METHODS
+
+    parser.add_argument("inputs", nargs="+", help="Scene folders, or dataset folders `pointweave ingest` can import")
+    parser.add_argument("-o", "--out", required=True, help="output folder: summary.json, CSVs, grids/")
+    parser.add_argument("--index", default=None,
+                        help="RealEstate10K-style index JSON {key: {context: [...], target: [...]}} (one input)")
+    parser.add_argument("--gap", type=int, default=2,
+                        help="built-in index: views i and i+gap as context, the views between as targets")
+    parser.add_argument("--max-entries", type=int, default=10, help="built-in index: entries per scene")
+    parser.add_argument("--step", type=int, default=None,
+                        help="built-in index: first-view step between entries (default: spread over the scene)")
+    parser.add_argument("--size", type=size_type, default=(256, 256), metavar="WxH", help="evaluation size")
+    parser.add_argument("--K", type=int, default=None, help="candidate points per ray (default: the preset's)")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--no-normalize", action="store_true", help="skip LagerNVS normalization (ablation)")
+    parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
+    parser.add_argument("--grids", type=int, default=4, help="PNG grids per scene (target | render | error)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    add_model_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from pipelines.cli.scenes import scene_for
+    from pipelines.evaluation.evaluate import (
+        EvalConfig,
+        evaluate_scene,
+        format_table,
+        load_index,
+        photo_set_index,
+        summarize,
+        write_outputs,
+    )
+    from pipelines.evaluation.metrics import load_lpips_vgg
+    from pointweave.atomic import check_output
+    from pointweave.errors import PointWeaveError
+    from pointweave.pretrained import load_model
+
+    out = check_output(args.out, args.overwrite)
+    if args.index and len(args.inputs) != 1:
+        raise PointWeaveError("--index describes one scene; pass exactly one input with it")
+    model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
+                             seed=args.seed, point_budget=args.point_budget, k_min=args.k_min)
+    lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
+    if lpips is None:
+        print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "
+              "reported as null", file=sys.stderr)
+    cfg = EvalConfig(size=tuple(args.size), K=args.K, methods=tuple(args.methods),
+                     normalize=not args.no_normalize, grids=args.grids)
+    rows = []
+    t0 = time.perf_counter()
+    staging = out.with_name(f".{out.name}.partial")
+    staging.mkdir(parents=True, exist_ok=True)
+    with torch.inference_mode():
+        for raw in args.inputs:
+            path = Path(raw)
+            scene = scene_for(path, out.parent / ".pointweave_scenes")
+            if args.index:
+                index = load_index(args.index, scene)
+            else:
+                n_entries = max(1, len(scene.views) - args.gap)
+                step = args.step or max(1, n_entries // max(1, args.max_entries))
+                index = photo_set_index(scene, gap=args.gap, step=step, max_entries=args.max_entries)
+            rows += evaluate_scene(model, scene, index, cfg, path.name, out_dir=staging, lpips=lpips,
+                                   device=args.device)
+    summary = summarize(rows)
+    from dataclasses import asdict
+
+    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": cfg.K or model.cfg.knn_k,
+            "k_min": model.cfg.knn_k_min, "point_budget": asdict(model.cfg.point_budget),
+            "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
+            "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
+            "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
+    write_outputs(staging, rows, summary, meta)
+    if out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    staging.rename(out)
+    print(format_table(summary))
+    print(json.dumps({m: {k: s[k] for k in ("psnr", "ssim", "lpips")} for m, s in summary.items()}))
+    return 0

@@ -1,0 +1,42 @@
+"""`pointweave export-ply INPUT -o points.ply`: the encoded PointSet as a PLY + sidecar + .npz."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from pipelines.cli.model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args
+
+HELP = "Encode a photo folder, video or Scene and export its featured points as a PLY."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scene_arguments(parser)
+    parser.add_argument("-o", "--output", required=True, help="the .ply to write (its .pointweave.json sidecar "
+                        "and .pointweave.npz companion go beside it)")
+    parser.add_argument("--frame", choices=("world", "normalized"), default="world",
+                        help="frame of x y z / normals: the input world (default) or the model's normalized frame")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_model_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.render.flythrough import check_outputs, encode_input, new_stages, save_points
+    from pointweave.ply import PlyError, sidecar_paths
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".ply":
+        raise PlyError(f"{out}: the output must end in .ply")
+    check_outputs([out, *sidecar_paths(out)], args.overwrite)
+    cfg = config_from_args(args)
+    stages = new_stages()
+    scene_dir = Path(args.scene_dir) if args.scene_dir else out.with_name(out.stem + "_scene")
+    with cli_warnings("export-ply"):
+        enc = encode_input(args.input, cfg, scene_dir, stages)
+    t0 = time.perf_counter()
+    ply, sidecar, companion = save_points(enc, out, frame=args.frame, seed=args.seed, overwrite=args.overwrite)
+    print(f"wrote {enc.points.num_points} points to {ply} (+ {sidecar.name}, {companion.name}) in "
+          f"{time.perf_counter() - t0:.1f} s; encode {stages['encode']:.1f} s")
+    return 0

@@ -1,0 +1,48 @@
+"""`pointweave flythrough INPUT -o out.mp4`: photos, a video or a Scene → a fly-through video."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from pipelines.cli.model_args import (
+    add_context_arguments,
+    add_model_arguments,
+    add_render_arguments,
+    add_scene_arguments,
+    cli_warnings,
+    config_from_args,
+    number_in,
+)
+
+HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a Scene."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scene_arguments(parser)
+    parser.add_argument("-o", "--output", required=True, help="the .mp4 to write, or the folder of PNG frames with "
+                        "--output-format images (plus _contact.png, _cameras.json, _support.png and _timings.json "
+                        "beside it)")
+    parser.add_argument("--ply", default=None, help="also export the encoded points to this PLY")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    add_render_arguments(parser)
+    add_context_arguments(parser)
+    add_model_arguments(parser)
+    parser.add_argument("--adapt-seconds", type=number_in(float, 0, 86400), default=0.0, metavar="N",
+                        help="fine-tune the model on this scene's own photos for N seconds before encoding "
+                             "(slower, more accurate; see `pointweave adapt`)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.render.flythrough import run_flythrough
+
+    with cli_warnings("flythrough"):
+        summary = run_flythrough(args.input, args.output, config_from_args(args))
+    if args.json:
+        print(json.dumps(summary, indent=1, default=str))
+    else:
+        print(f"wrote {summary['outputs']['video']} ({summary['frames']} frames, {summary['video_size'][1]}x"
+              f"{summary['video_size'][0]}, {summary['render_ms_per_frame']:.0f} ms/frame render)")
+    return 0

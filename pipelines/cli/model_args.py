@@ -1,0 +1,187 @@
+"""Arguments shared by `flythrough`, `export-ply` and `render`: the model, the device, the scene."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+import warnings
+from collections.abc import Iterator
+
+
+def size_type(text: str) -> tuple[int, int]:
+    """argparse type for ``WxH`` → ``(H, W)``."""
+    from pipelines.render.flythrough import FlythroughError, parse_size
+
+    try:
+        return parse_size(text)
+    except FlythroughError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def encode_size_type(text: str) -> tuple[int, int]:
+    """argparse type for ``--encode-size``: ``WxH`` with both sides multiples of 8 (the stride-4 grid
+    and the backbone's 2x2 windows at 1/4 resolution) and at least 32."""
+    height, width = size_type(text)
+    if height % 8 or width % 8 or min(height, width) < 16:
+        raise argparse.ArgumentTypeError(f"encode size {text!r} must have both sides multiples of 8 and at least 16 "
+                                         f"(e.g. {max(16, width // 8 * 8)}x{max(16, height // 8 * 8)})")
+    return height, width
+
+
+def _fmt(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
+
+
+def number_in(kind, low=None, high=None, low_open: bool = False):
+    """An argparse type: ``kind`` (int or float) within ``[low, high]`` (``(low, high]`` with
+    ``low_open``); the error names the range and the value, argparse adds the option."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got "
+                                             f"{text!r}") from None
+        if kind is float and value != value:  # NaN
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}")
+        too_low = low is not None and (value <= low if low_open else value < low)
+        too_high = high is not None and value > high
+        if too_low or too_high:
+            lo = "" if low is None else f"{'>' if low_open else '>='} {_fmt(low)}"
+            hi = "" if high is None else f"<= {_fmt(high)}"
+            raise argparse.ArgumentTypeError(f"must be {' and '.join(x for x in (lo, hi) if x)}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse's "invalid int value" wording
+    return parse
+
+
+def budget_type(text: str) -> str:
+    """argparse type for ``--point-budget``: checked here, kept as text (the config stores the name)."""
+    from pointweave.errors import PointWeaveError
+    from pointweave.model.budget import parse_budget
+
+    try:
+        parse_budget(text)
+    except PointWeaveError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
+def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True, k_min: bool = True) -> None:
+    """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
+    train or render already-encoded points), ``k_min`` adds ``--k-min`` (commands that render)."""
+    group = parser.add_argument_group("model")
+    group.add_argument("--preset", default=None, help="model preset (default: the checkpoint's, else cpu)")
+    group.add_argument("--checkpoint", default=None,
+                       help="weights from `pointweave train` (default: pointweave/weights/<preset>.pt when shipped)")
+    group.add_argument("--untrained", action="store_true",
+                       help="no trained weights yet: run with seeded random weights (plumbing check only)")
+    group.add_argument("--seed", type=int, default=0, help="seed of the --untrained random weights")
+    group.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    if k_min:
+        group.add_argument("--k-min", type=number_in(int, 0, 512), default=None, metavar="N",
+                           help="adaptive K per pixel: pixels with few points nearby attend over as few as N "
+                                "candidates (0: a fixed K everywhere; default: the preset's)")
+    if not point_budget:
+        return
+    from pointweave.model.budget import BUDGET_SETTINGS
+
+    group.add_argument("--point-budget", default=None, type=budget_type, metavar="NAME",
+                       help="points kept at encode time: " + ", ".join(BUDGET_SETTINGS)
+                       + ", or MODE:key=value,... (default: the preset's; 'adaptive' thins to stride 8 where "
+                       "the photos are uniform)")
+
+
+def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="a photo folder, a video file, a dataset folder or a Scene folder")
+    group = parser.add_argument_group("scene")
+    group.add_argument("--context", type=number_in(int, 2, 8), default=None, metavar="N",
+                       help="views per context set (2-8; default: 2 per frame; with --fixed-context or for "
+                            "export-ply 4 around an object, 3 forward-facing)")
+    group.add_argument("--encode-size", type=encode_size_type, default=None, metavar="WxH",
+                       help="size the context views are encoded at, multiples of 8 (default: long side 256)")
+    group.add_argument("--scene-dir", default=None,
+                       help="where an ingested Scene is written (default: <output stem>_scene beside the output)")
+    group.add_argument("--reingest", action="store_true", help="ingest again even if --scene-dir holds this input")
+
+
+def add_context_arguments(parser: argparse.ArgumentParser) -> None:
+    """Per-frame context options (commands that render from photos, not from saved points)."""
+    group = parser.add_argument_group("per-frame context")
+    group.add_argument("--fixed-context", action="store_true",
+                       help="encode one set of views for the whole video (fastest; frames far from those "
+                            "views get worse) instead of the views that serve each frame")
+    group.add_argument("--blend", type=number_in(float, 0, 100), default=1.0, metavar="SPACINGS",
+                       help="cross-fade width round a change of context set, in capture spacings of camera "
+                            "motion (default 1; 0 switches hard, fastest)")
+
+
+def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 120) -> None:
+    group = parser.add_argument_group("video")
+    group.add_argument("--trajectory", default="auto",
+                       help="auto, interpolate, orbit, spiral, or a camera_path.json / cameras.json (input world)")
+    group.add_argument("--frames", type=number_in(int, 2, 100_000), default=default_frames,
+                       help=f"frames (default {default_frames})")
+    group.add_argument("--fps", type=number_in(float, 0, 240, low_open=True), default=None,
+                       help="frames per second (default: a camera_path.json's own, else 30)")
+    group.add_argument("--size", type=size_type, default=None, metavar="WxH",
+                       help="video size (default: the encode size)")
+    group.add_argument("--K", type=number_in(int, 1, 512), default=None,
+                       help="candidate points per ray, 1-512 (default: the preset's, 20; more than the scene's "
+                            "points is clamped, with a warning)")
+    group.add_argument("--chunk", type=number_in(int, 16, 2**24), default=None,
+                       help="pixels per render chunk (default: from the budget)")
+    group.add_argument("--memory-budget", type=number_in(float, 16, 2**20), default=1024.0, metavar="MB",
+                       help="memory the per-pixel render stages may hold (default 1024 MB)")
+    group.add_argument("--output-format", choices=("mp4", "images"), default="mp4",
+                       help="mp4 (H.264, default) or images: one PNG per frame (frame_00000.png, ...) in the "
+                            "folder -o names")
+    group.add_argument("--contact-frames", type=number_in(int, 1, 64), default=8,
+                       help="frames on the contact sheet (default 8)")
+    group.add_argument("--crf", type=number_in(int, 0, 51), default=18,
+                       help="x264 quality 0-51, lower is better (default 18)")
+
+
+def config_from_args(args: argparse.Namespace):
+    """A :class:`pipelines.render.flythrough.FlythroughConfig` from whatever of these flags ``args`` has."""
+    from pipelines.render.flythrough import FlythroughConfig
+
+    names = {
+        "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",
+        "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
+        "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
+        "point_budget": "point_budget", "k_min": "k_min",
+        "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
+        "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
+        "fixed_context": "fixed_context", "output_format": "output_format", "blend": "blend",
+    }
+    kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
+    kwargs["progress"] = not getattr(args, "quiet", False)
+    if getattr(args, "ply", None):
+        kwargs["ply"] = args.ply
+    return FlythroughConfig(**kwargs)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def cli_warnings(command: str) -> Iterator[None]:
+    """Warnings as one line ``pointweave COMMAND: warning: ...`` on stderr, without source lines;
+    SIGTERM (``kill``, a CI timeout) cleans up like Ctrl-C: partial outputs are removed."""
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda message, *a, **k: print(f"pointweave {command}: warning: {message}",
+                                                                  file=sys.stderr)
+            yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

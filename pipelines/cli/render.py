@@ -1,0 +1,36 @@
+"""`pointweave render --points points.ply -o out.mp4`: a fly-through from exported points."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from pipelines.cli.model_args import add_model_arguments, add_render_arguments, cli_warnings, config_from_args
+
+HELP = "Render a video from a PLY written by `pointweave export-ply` (no re-encoding)."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--points", required=True, help="points.ply (with its .pointweave.json and .npz beside it)")
+    parser.add_argument("-o", "--output", required=True, help="the .mp4 to write")
+    parser.add_argument("--scene", default=None,
+                        help="Scene whose cameras the trajectory passes (default: the one the sidecar names, "
+                             "else the context cameras)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    add_render_arguments(parser)
+    add_model_arguments(parser, point_budget=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.render.flythrough import run_render
+
+    with cli_warnings("render"):
+        summary = run_render(args.points, args.output, config_from_args(args), scene_path=args.scene)
+    if args.json:
+        print(json.dumps(summary, indent=1, default=str))
+    else:
+        print(f"wrote {summary['outputs']['video']} ({summary['frames']} frames from {summary['points']} points, "
+              f"{summary['render_ms_per_frame']:.0f} ms/frame render)")
+    return 0

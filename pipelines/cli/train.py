@@ -1,0 +1,219 @@
+"""`pointweave train`: train a preset on procedural data, a sample pool or Scene folders.
+
+The same command runs single-process or under ``torchrun`` (DistributedDataParallel, gloo on
+CPU, nccl on GPU), e.g. ``torchrun --nproc_per_node 2 -m pipelines.cli train ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+HELP = "Train a PointWeave preset (procedural data, a sample pool, or Scene folders); resumable, DDP-ready."
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 64x64, got {text!r}") from None
+    return h, w
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.training.train import TrainConfig
+
+    d = TrainConfig()
+    parser.add_argument("--preset", default=d.preset, help="model preset (default: %(default)s)")
+    parser.add_argument("-o", "--out", default=d.out_dir, help="run folder: checkpoints, logs, validation PNGs")
+    parser.add_argument("--steps", type=int, default=d.steps, help="total optimizer steps")
+    parser.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch (split over ranks)")
+    parser.add_argument("--size", type=_size, default=d.image_size, help="training image size WxH")
+    parser.add_argument("--context", type=int, default=d.num_context, help="context views per sample")
+    parser.add_argument("--targets", type=int, default=d.num_targets, help="target views per sample")
+    parser.add_argument("--lr-renderer", type=float, default=d.lr_renderer)
+    parser.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
+    parser.add_argument("--warmup", type=int, default=d.warmup_steps)
+    parser.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    parser.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    parser.add_argument("--perceptual-weight", type=float, default=d.perceptual_weight)
+    parser.add_argument("--depth-weight", type=float, default=d.depth_weight,
+                        help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
+    parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
+    parser.add_argument("--exposure-sigma", type=float, default=None,
+                        help="procedural data: log-gain std of the exposure drift between views (default: the "
+                             "generator's 0.15; lower = less unpredictable target brightness)")
+    parser.add_argument("--pool", default=None, help="train on a pre-generated sample pool folder")
+    parser.add_argument("--scenes", nargs="*", default=None, help="train on these Scene folders instead")
+    parser.add_argument("--real-scenes", nargs="+", default=None, metavar="DIR",
+                        help="mix real posed Scenes into the procedural data: Scene folders, or folders of Scene "
+                             "folders (those with >= 4 views); views are put in a spatial order, items get a "
+                             "consistent photometric jitter and a horizontal flip (pipelines.training.data_mix)")
+    parser.add_argument("--real-fraction", type=float, default=0.5,
+                        help="with --real-scenes: probability that an item is real (default: %(default)s)")
+    parser.add_argument("--real-gap", type=int, nargs=2, default=(2, 5), metavar=("MIN", "MAX"),
+                        help="with --real-scenes: context views span this many steps of the view order")
+    parser.add_argument("--real-flip", type=float, default=0.5, help="with --real-scenes: flip probability")
+    parser.add_argument("--workers", type=int, default=d.num_workers, help="data-loader workers (single-threaded)")
+    parser.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    parser.add_argument("--validate-every", type=int, default=d.validate_every)
+    parser.add_argument("--log-every", type=int, default=d.log_every)
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--init-checkpoint", default=None, help="start from these weights (new optimizer)")
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _procedural_dataset(args, size):
+    import dataclasses
+
+    from pipelines.training.data import PoolDataset, ProceduralDataset
+    from synth.scenes import ProceduralConfig
+
+    if args.pool:
+        return PoolDataset(args.pool)
+    cfg = ProceduralConfig(size=size, num_context=args.context, num_target=args.targets)
+    if getattr(args, "exposure_sigma", None) is not None:
+        cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=args.exposure_sigma)
+    return ProceduralDataset(cfg)
+
+
+def _dataset(args, size):
+    from pipelines.training.data import SceneDataset
+
+    if args.scenes:
+        return SceneDataset(args.scenes, size=size, num_context=args.context, num_target=args.targets)
+    procedural = _procedural_dataset(args, size)
+    if getattr(args, "real_scenes", None):
+        from pipelines.training.data_mix import MixedDataset, find_scenes, real_scene_dataset
+
+        dirs = find_scenes(args.real_scenes, min_views=max(4, args.context + 1))
+        real = real_scene_dataset(dirs, size=size, num_context=args.context, num_target=args.targets,
+                                  gap=tuple(getattr(args, "real_gap", (2, 5))), seed=getattr(args, "seed", 0),
+                                  flip_probability=getattr(args, "real_flip", 0.5))
+        print(f"pointweave train: real Scenes ({len(dirs)}, fraction {args.real_fraction}): "
+              + ", ".join(d.name for d in dirs), file=sys.stderr)
+        return MixedDataset(procedural, real, real_fraction=args.real_fraction, seed=getattr(args, "seed", 0))
+    return procedural
+
+
+def make_loss(cfg):
+    """The trainer's loss: eq. 4 on the target images + inverse-depth L1 on the context depths."""
+    from pipelines.training.losses import LossConfig, NVSLoss
+
+    nvs = NVSLoss(LossConfig(perceptual_weight=cfg.perceptual_weight, context_depth_weight=cfg.depth_weight,
+                             vgg16_weights=cfg.vgg16_weights))
+
+    def loss_fn(out, batch):
+        points, render = out
+        view = SimpleNamespace(image=render.image, depth=render.depth,
+                               points=SimpleNamespace(depth=points.depths))
+        return nvs(view, batch)
+
+    return loss_fn
+
+
+def make_validate(batch_fn, num: int = 4):
+    """Render held-out procedural samples (ids below the training offset); PSNR + a PNG grid."""
+    from pipelines.evaluation.baselines import nearest_view
+    from pipelines.evaluation.metrics import psnr
+    from pipelines.training.train import save_grid
+
+    held_out = list(range(num))
+
+    @torch.no_grad()
+    def validate(model, step, out_dir: Path):
+        was_training = model.training
+        model.eval()
+        device = next(model.parameters()).device
+        batch = batch_fn(held_out).to(device)
+        points, render = model(batch.context, batch.target_cameras)
+        gt = batch.target_images
+        near = nearest_view(batch.context.cameras, batch.context.images, batch.target_cameras)[0]
+        rows = []
+        for b in range(gt.shape[0]):
+            np_img = lambda t: t.clamp(0, 1).permute(1, 2, 0).cpu().numpy()
+            err = (render.image[b, 0] - gt[b, 0]).abs().mean(0, keepdim=True).expand(3, -1, -1) * 4
+            rows.append([np_img(batch.context.images[b, 0]), np_img(batch.context.images[b, -1]),
+                         np_img(gt[b, 0]), np_img(render.image[b, 0]), np_img(err)])
+        save_grid(out_dir / "val" / f"step_{step:07d}.png", rows)
+        if was_training:
+            model.train()
+        return {"psnr": float(psnr(render.image.clamp(0, 1), gt).mean()),
+                "psnr_nearest": float(psnr(near, gt).mean())}
+
+    return validate
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.training.data import LoaderBatchFn, StepSampler, batch_fn_for
+    from pipelines.training.train import TrainConfig, Trainer
+    from pointweave.errors import PointWeaveError
+    from pointweave.model import PointWeave
+    from pointweave.presets import get_preset
+
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    device = args.device
+    if distributed and not dist.is_initialized():
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        dist.init_process_group(backend)
+        if device.startswith("cuda"):
+            device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+            torch.cuda.set_device(device)
+    cfg = TrainConfig(
+        preset=args.preset, out_dir=args.out, steps=args.steps, batch_size=args.batch_size,
+        image_size=tuple(args.size), num_context=args.context, num_targets=args.targets,
+        lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, warmup_steps=args.warmup,
+        grad_clip=args.grad_clip, bf16=args.bf16, perceptual_weight=args.perceptual_weight,
+        depth_weight=args.depth_weight, seed=args.seed, num_workers=args.workers,
+        checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
+        init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    model_cfg = get_preset(cfg.preset)
+    model = PointWeave(model_cfg)
+    dataset = _dataset(args, cfg.image_size)
+    rank = dist.get_rank() if dist.is_initialized() else 0
+    world = dist.get_world_size() if dist.is_initialized() else 1
+    if cfg.num_workers > 0:
+        sampler = StepSampler(cfg.data_seed_offset, cfg.batch_size, rank=rank, world=world)
+        batch_fn_raw = LoaderBatchFn(dataset, sampler, num_workers=cfg.num_workers)
+    else:
+        batch_fn_raw = batch_fn_for(dataset)
+    batch_fn = lambda ids: batch_fn_raw(ids).to(device)
+    # validation: the fixed held-out procedural samples (with --real-scenes too, so the curve stays comparable)
+    validate_data = _procedural_dataset(args, cfg.image_size) if getattr(args, "real_scenes", None) else dataset
+    validate = make_validate(batch_fn_for(validate_data)) if not args.scenes else None
+    trainer = Trainer(model, cfg, batch_fn, make_loss(cfg), model_cfg.to_dict(), validate_fn=validate,
+                      device=device)
+    last = Path(cfg.out_dir) / "last.pt"
+    if args.resume:
+        if not last.exists():
+            raise PointWeaveError(f"{last}: nothing to resume; start without --resume")
+        trainer.resume(last)
+        print(f"resumed from {last} at step {trainer.step}", file=sys.stderr)
+    elif cfg.init_checkpoint:
+        trainer.load_weights(cfg.init_checkpoint)
+    elif last.exists():
+        raise PointWeaveError(f"{last}: a run already exists in {cfg.out_dir}; pass --resume to continue it "
+                              "or choose another --out")
+    Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
+    if rank == 0:
+        import json
+
+        (Path(cfg.out_dir) / "train_config.json").write_text(json.dumps(
+            {"train": dataclasses.asdict(cfg), "model": model_cfg.to_dict(), "argv": sys.argv}, indent=1))
+    try:
+        trainer.fit()
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0

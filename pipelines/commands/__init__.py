@@ -1,1 +1,0 @@
-"""Subcommands of the `pointweave` CLI, one module each."""

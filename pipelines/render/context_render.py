@@ -1,0 +1,115 @@
+"""The frame loop of a fly-through: every frame rendered from the context set(s) its plan names.
+
+Each context set is normalized on its own (LagerNVS, its first view the identity), so a path camera
+given in the path's frame is mapped to the input world (``path_similarity``) and from there into the
+set's frame before rendering; sets are encoded on first use and kept in a
+:class:`~pipelines.render.context_choice.PointSetCache`. A frame with two sets in its plan is the weighted
+sum of both renders (the cross-fade round a switch). The fixed-set mode is the same loop with a
+one-set plan whose set is the path's own frame (the mapping is then the identity).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Iterator
+
+import torch
+from torch import Tensor
+
+from pipelines.render.context_choice import ContextPlan, FrameContext, PointSetCache
+from pointweave.cameras import Cameras
+from pointweave.normalize import Similarity
+from pointweave.scene import Scene
+
+__all__ = ["ContextRenderer", "clamp_k", "fixed_plan"]
+
+
+def clamp_k(knn_k: int | None, num_points: int, warned: set | None = None) -> int | None:
+    """``knn_k`` limited to the points there are (asking for more only costs time); warns once per
+    ``warned`` set."""
+    if knn_k is None or knn_k <= num_points:
+        return knn_k
+    if warned is None or knn_k not in warned:
+        warnings.warn(f"--K {knn_k} is more than the {num_points} points of this context set; using K {num_points}",
+                      stacklevel=3)
+        if warned is not None:
+            warned.add(knn_k)
+    return max(1, num_points)
+
+
+def fixed_plan(views: list[int], frames: int) -> ContextPlan:
+    """A plan that renders every frame from the one set ``views`` (in that order)."""
+    key = frozenset(views)
+    return ContextPlan([FrameContext([(key, 1.0)]) for _ in range(frames)], {key: list(views)}, len(views))
+
+
+class ContextRenderer:
+    """Renders path cameras from a Scene with a :class:`~pipelines.render.context_choice.ContextPlan`.
+
+    Args:
+        model: a PointWeave model (``encode``/``render``).
+        scene: the posed photos.
+        plan: which sets each frame uses (:func:`~pipelines.render.context_choice.plan_context`).
+        path_similarity: world → the frame the path cameras are given in.
+        encode_size: ``(H, W)`` the context views are encoded at.
+        cache: where encoded sets are kept.
+        knn_k, chunk: render options (``PointWeave.render``).
+        preset_points: ``{set key: (PointSet, Similarity)}`` already encoded (the fixed set of a
+            run that also exports it), put in the cache first.
+    """
+
+    def __init__(self, model, scene: Scene, plan: ContextPlan, path_similarity: Similarity,
+                 encode_size: tuple[int, int], cache: PointSetCache, knn_k: int | None = None,
+                 chunk: int | None = None, device: str | torch.device = "cpu",
+                 preset_points: dict | None = None) -> None:
+        self.model, self.scene, self.plan = model, scene, plan
+        self.path_similarity = path_similarity
+        self.encode_size = encode_size
+        self.cache = cache
+        self.knn_k, self.chunk = knn_k, chunk
+        self.device = torch.device(device)
+        self.encode_s = 0.0
+        self.model_timings: dict[str, float] = {}
+        self._warned: set = set()
+        for key, value in (preset_points or {}).items():
+            cache.put(key, value)
+
+    def encoded(self, key: frozenset) -> tuple:
+        """``(PointSet, Similarity)`` of a set of the plan, from the cache or encoded now."""
+        from pointweave.views import prepare_views
+
+        def encode():
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                ctx, _, sim = prepare_views(self.scene, self.plan.orders[key], size=self.encode_size)
+                points = self.model.encode(ctx.to(self.device))
+            self.encode_s += time.perf_counter() - t0
+            return points, sim
+
+        return self.cache.get(key, encode)
+
+    def render_one(self, key: frozenset, w2c_path: Tensor, K: Tensor, size: tuple[int, int]) -> Tensor:
+        """One camera ``w2c (4, 4)`` (path frame), ``K (3, 3)`` from one set → ``(3, H, W)`` on the CPU."""
+        points, sim = self.encoded(key)
+        w2c_set = sim.w2c_to_normalized(self.path_similarity.w2c_to_world(w2c_path.to(torch.float64)[None]))[0]
+        cams = Cameras(K.to(self.device, torch.float32).view(1, 1, 3, 3),
+                       w2c_set.to(self.device, torch.float32).view(1, 1, 4, 4), *size)
+        with torch.inference_mode():
+            out = self.model.render(points, cams, K=clamp_k(self.knn_k, points.num_points, self._warned),
+                                    chunk=self.chunk, timings=self.model_timings)
+        return out.image[0, 0].clamp(0.0, 1.0).float().cpu()
+
+    def frames(self, w2c: Tensor, K: Tensor, size: tuple[int, int],
+               plan_frames: list[FrameContext] | None = None) -> Iterator[Tensor]:
+        """Frames ``(3, H, W)`` in [0, 1] for cameras ``w2c (F, 4, 4)``, ``K (F, 3, 3)`` (path frame),
+        with the plan's frames (or ``plan_frames``, the plan's entries for exactly these cameras)."""
+        plan_frames = self.plan.frames if plan_frames is None else plan_frames
+        if len(plan_frames) != w2c.shape[0]:
+            raise ValueError(f"the plan has {len(plan_frames)} frames, the path {w2c.shape[0]}")
+        for f, frame in enumerate(plan_frames):
+            image = None
+            for key, weight in frame.parts:
+                part = self.render_one(key, w2c[f], K[f], size) * weight
+                image = part if image is None else image + part
+            yield image.clamp(0.0, 1.0)
