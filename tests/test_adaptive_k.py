@@ -12,7 +12,7 @@ import torch
 from pointweave.errors import PointWeaveError
 from pointweave.model import PointWeave
 from pointweave.model.budget import apply_budget, budget_setting
-from pointweave.model.pointweave import _k_levels
+from pointweave.model.stages import k_levels as _k_levels
 from pointweave.model.synthetic import toy_views
 
 PER_PIXEL = ("depth", "mass", "entropy", "gap", "perp", "features")
@@ -85,7 +85,7 @@ def test_thinner_points_get_fewer_candidates(scene):
 def test_adaptive_k_arguments_are_checked(scene):
     model, points, tgt = scene
     for kw in ({"K": 5, "k_min": -1}, {"K": 5, "k_min": 2, "k_radius": 0.0}):
-        with pytest.raises(PointWeaveError, match="adaptive K"):
+        with pytest.raises(PointWeaveError, match="render option k_(min|radius)"):
             model.render(points, tgt, **kw)
     with torch.no_grad():  # 0 and k_min >= K mean a fixed K
         ref = model.render(points, tgt, K=5)

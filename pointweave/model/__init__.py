@@ -6,7 +6,8 @@ knn.py        §3.2 exact K nearest points by projection (cKDTree on CPU, chunke
 attention.py  §3.2 ray frame, g and h (eq. 1), γ, f_θ, u_θ, background slot, z_i (eq. 2), cues
 retrieval.py  §3.3 context colours at x_i = o_i + d̂_i d_i, validity, occlusion
 decoder.py    §3.3 φ_Z, φ_W (eq. 3) and the NAFNet-style decoder
-pointweave.py encode() and render()
+stages.py     the render's stages: project → knn → attention → retrieval → cues → decode
+pointweave.py encode() and render(), the loop around the stages
 """
 
 from .points import PointSet

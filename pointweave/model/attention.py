@@ -271,7 +271,7 @@ class RayPointAttention(nn.Module):
         normals: Tensor,
         table: Tensor,
     ) -> AttentionResult:
-        """One chunk of rays.
+        """One chunk of rays: pair geometry (eq. 1) → scores and codes (eq. 2) → softmax → z_i → cues.
 
         Args:
             origins, dirs, ex, ey: ``(B, n, 3)`` ray origin o_i, direction d_i and frame axes.
@@ -282,85 +282,142 @@ class RayPointAttention(nn.Module):
                 (appended here if missing).
         """
         B, n, K = idx.shape
-        M = positions.shape[1]
-        N = B * n  # rays of the chunk
         with torch.autocast(device_type=origins.device.type, enabled=False):
-            # feature-first layout: (3, N) per ray, (3, N, K) per pair
-            o, d, ex_, ey_ = (v.float().reshape(N, 3).t().contiguous() for v in (origins, dirs, ex, ey))
-            table = table.float()
-            gidx = (idx + (torch.arange(B, device=idx.device) * M).view(B, 1, 1)).reshape(-1)  # b·M + j
-            # masked slots point at a real point (finite geometry); the softmax removes them
-            p = positions.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # p_j
-            nj = normals.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # n_j
-            valid = valid.reshape(N, K)
-            rel = p - o.unsqueeze(-1)  # p_j − o_i
-            x = _dot3(rel, ex_.unsqueeze(-1))  # x_ij = (p_j − o_i)ᵀ e_x       (N, K)
-            y = _dot3(rel, ey_.unsqueeze(-1))  # y_ij = (p_j − o_i)ᵀ e_y
-            t = _dot3(rel, d.unsqueeze(-1))  # t_ij = d_iᵀ (p_j − o_i)
-            # t⁰_i: depth of the nearest valid candidate in front of the camera
-            big = torch.finfo(t.dtype).max
-            t0 = torch.where(valid, t, torch.full_like(t, big)).min(-1, keepdim=True).values
-            t0 = torch.where(valid.any(-1, keepdim=True), t0, torch.zeros_like(t0))
-            # eq. 1: g_ij = [x, y, t − t⁰],  h_ij = [d_i, x e_x + y e_y, n_jᵀ d_i]
-            offset = x.unsqueeze(0) * ex_.unsqueeze(-1) + y.unsqueeze(0) * ey_.unsqueeze(-1)  # (3, N, K)
-            cos = _dot3(nj, d.unsqueeze(-1)).unsqueeze(0)  # n_jᵀ d_i, (1, N, K)
-            if torch.is_grad_enabled():
-                g_feat = self.pe_len(torch.stack([x, y, t - t0], dim=0))  # γ(g_ij), (dim_g, N, K)
-                h_feat = torch.cat([self.pe_off(offset), self.pe_dir(cos)], dim=0)  # γ of h_ij's pair parts
-            else:  # inference: the same values, written in place (no concatenation copies)
-                g_feat = x.new_empty(self.dim_g, N, K)
-                torch.stack([x, y, t - t0], dim=0, out=g_feat[:3])
-                self.pe_len(g_feat[:3], out=g_feat)
-                h_feat = x.new_empty(self.dim_o + self.dim_c, N, K)
-                self.pe_off(offset, out=h_feat[:self.dim_o])
-                self.pe_dir(cos, out=h_feat[self.dim_o:])
-            # eq. 2: s_ij = f_θ(γ(g_ij)). The weight row gets a zero row appended: a one-row product runs
-            # as a GEMV, whose rounding depends on the number of pairs (and so on the chunking); the
-            # two-row GEMM's does not
-            wf = torch.cat([self.f_theta.weight, torch.zeros_like(self.f_theta.weight)], dim=0)
-            s = (wf @ g_feat.reshape(-1, N * K))[0].view(N, K) + self.f_theta.bias[0]  # (N, K)
-            # u_θ(γ(h_ij)) = W γ(h_ij) + c with W split by columns [W_d | W_o | W_c]: the d_i part once per ray
-            W = self.u_theta.weight
-            Wd, Wo, Wc = W.split([self.dim_d, self.dim_o, self.dim_c], dim=1)
-            u_pix = Wd @ self.pe_dir(d) + self.u_theta.bias.view(-1, 1)  # (R, N)
-            h_feat = h_feat.reshape(-1, N * K)
-            u = torch.cat([Wo, Wc], dim=1) @ h_feat  # (R, N·K)
-            u = u.view(-1, N, K) + u_pix.unsqueeze(-1)  # u_ij = u_θ(γ(h_ij)), (R, N, K)
-            s, t, x, y = s.view(B, n, K), t.view(B, n, K), x.view(B, n, K), y.view(B, n, K)
-            valid = valid.view(B, n, K)
+            pairs = _pair_geometry(origins, dirs, ex, ey, idx, valid, positions, normals)
+            g_feat, h_feat = self._encode(pairs)
+            s = self._scores(g_feat)  # (N, K)
+            u = self._codes(pairs.d, h_feat)  # (R, N, K)
+            s, t, x, y = (v.view(B, n, K) for v in (s, pairs.t, pairs.x, pairs.y))
+            valid = pairs.valid.view(B, n, K)
             # softmax over the candidates and the background slot
             s_bg = self.bg_score.float().expand(B, n, 1)
             logits = torch.cat([torch.where(valid, s, torch.full_like(s, -math.inf)), s_bg], dim=-1)
             logp = torch.log_softmax(logits, dim=-1)
             prob = logp.exp()
             alpha, alpha_bg = prob[..., :K], prob[..., K]  # α_ij, α_i∅
-            # z_i = Σ_j α_ij v_ij + α_i∅ v_∅
-            # global point index b·M + j; masked slots point at K zero rows appended to the table
-            # (distinct per slot, so no row of the sparse matrix repeats a column)
-            gidx = gidx.view(B, n, K)
-            dummy = B * M + torch.arange(K, device=idx.device).view(1, 1, K)
-            if table.shape[1] < B * M + K:
-                table = torch.cat([table, table.new_zeros(table.shape[0], B * M + K - table.shape[1],
-                                                          table.shape[2])], dim=1)
-            pidx = torch.where(valid, gidx, dummy).reshape(N, K)
-            z = weave(alpha.reshape(N, K), u, pidx, table).view(B, n, -1)
-            z = z + alpha_bg.unsqueeze(-1) * self.bg_value.float()
-            # §3.3: d̂_i = Σ α_ij t_ij / (Σ α_ij + ε)
-            mass = alpha.sum(-1)
-            depth = (alpha * t).sum(-1) / (mass + self.cfg.weight_eps)
-            # cues: entropy over K + 1 slots, gap of the two largest point weights, perpendicular distance
-            full_valid = torch.cat([valid, torch.ones_like(valid[..., :1])], dim=-1)
-            safe_logp = torch.where(full_valid, logp, torch.zeros_like(logp))
-            entropy = -(prob * safe_logp).sum(-1)
-            if K >= 2:
-                top2 = torch.topk(alpha, 2, dim=-1).values
-                gap = top2[..., 0] - top2[..., 1]
-            else:
-                gap = alpha[..., 0]
-            top = alpha.argmax(-1, keepdim=True)
-            r = torch.sqrt((x * x + y * y).clamp_min(1e-20))
-            perp = torch.gather(r, -1, top).squeeze(-1)
-            any_valid = valid.any(-1)
-            perp = torch.where(any_valid, perp, torch.zeros_like(perp))
-        return AttentionResult(z=z, depth=depth, mass=mass, entropy=entropy, gap=gap, perp=perp,
-                               alpha=alpha, alpha_bg=alpha_bg, count=valid.sum(-1))
+            z = self._aggregate(alpha, alpha_bg, u, pairs.gidx.view(B, n, K), valid, table, B * positions.shape[1])
+            return _cues(z, alpha, alpha_bg, prob, logp, valid, t, x, y, self.cfg.weight_eps)
+
+    def _encode(self, pairs: _Pairs) -> tuple[Tensor, Tensor]:
+        """γ(g_ij) ``(dim_g, N, K)`` and γ of h_ij's per-pair parts ``(dim_o + dim_c, N, K)`` (eq. 1)."""
+        x, y, t, t0 = pairs.x, pairs.y, pairs.t, pairs.t0
+        N, K = x.shape
+        if torch.is_grad_enabled():
+            g_feat = self.pe_len(torch.stack([x, y, t - t0], dim=0))  # γ(g_ij), (dim_g, N, K)
+            h_feat = torch.cat([self.pe_off(pairs.offset), self.pe_dir(pairs.cos)], dim=0)
+        else:  # inference: the same values, written in place (no concatenation copies)
+            g_feat = x.new_empty(self.dim_g, N, K)
+            torch.stack([x, y, t - t0], dim=0, out=g_feat[:3])
+            self.pe_len(g_feat[:3], out=g_feat)
+            h_feat = x.new_empty(self.dim_o + self.dim_c, N, K)
+            self.pe_off(pairs.offset, out=h_feat[:self.dim_o])
+            self.pe_dir(pairs.cos, out=h_feat[self.dim_o:])
+        return g_feat, h_feat
+
+    def _scores(self, g_feat: Tensor) -> Tensor:
+        """eq. 2: s_ij = f_θ(γ(g_ij)), ``(N, K)``."""
+        _, N, K = g_feat.shape
+        # The weight row gets a zero row appended: a one-row product runs as a GEMV, whose rounding
+        # depends on the number of pairs (and so on the chunking); the two-row GEMM's does not
+        wf = torch.cat([self.f_theta.weight, torch.zeros_like(self.f_theta.weight)], dim=0)
+        return (wf @ g_feat.reshape(-1, N * K))[0].view(N, K) + self.f_theta.bias[0]
+
+    def _codes(self, d: Tensor, h_feat: Tensor) -> Tensor:
+        """u_ij = u_θ(γ(h_ij)), ``(R, N, K)``, for ray directions ``d`` ``(3, N)`` and the pair parts of γ(h_ij).
+
+        u_θ(γ(h_ij)) = W γ(h_ij) + c with W split by columns [W_d | W_o | W_c]: the d_i part once per ray.
+        """
+        _, N, K = h_feat.shape
+        W = self.u_theta.weight
+        Wd, Wo, Wc = W.split([self.dim_d, self.dim_o, self.dim_c], dim=1)
+        u_pix = Wd @ self.pe_dir(d) + self.u_theta.bias.view(-1, 1)  # (R, N)
+        h_feat = h_feat.reshape(-1, N * K)
+        u = torch.cat([Wo, Wc], dim=1) @ h_feat  # (R, N·K)
+        return u.view(-1, N, K) + u_pix.unsqueeze(-1)
+
+    def _aggregate(self, alpha: Tensor, alpha_bg: Tensor, u: Tensor, gidx: Tensor, valid: Tensor, table: Tensor,
+                   num_points: int) -> Tensor:
+        """z_i = Σ_j α_ij v_ij + α_i∅ v_∅, ``(B, n, C)``; ``gidx`` ``(B, n, K)`` global point indices b·M + j."""
+        B, n, K = gidx.shape
+        N = B * n
+        # masked slots point at K zero rows appended to the table (distinct per slot, so no row of the
+        # sparse matrix repeats a column)
+        dummy = num_points + torch.arange(K, device=gidx.device).view(1, 1, K)
+        table = table.float()
+        if table.shape[1] < num_points + K:
+            table = torch.cat([table, table.new_zeros(table.shape[0], num_points + K - table.shape[1],
+                                                      table.shape[2])], dim=1)
+        pidx = torch.where(valid, gidx, dummy).reshape(N, K)
+        z = weave(alpha.reshape(N, K), u, pidx, table).view(B, n, -1)
+        return z + alpha_bg.unsqueeze(-1) * self.bg_value.float()
+
+
+@dataclass
+class _Pairs:
+    """The geometry of N = B·n rays against their K candidates, feature-first (eq. 1).
+
+    d: ``(3, N)`` the ray directions d_i; x, y, t: ``(N, K)`` the candidate's coordinates in the ray frame;
+    t0: ``(N, 1)`` t⁰_i; offset: ``(3, N, K)`` x e_x + y e_y; cos: ``(1, N, K)`` n_jᵀ d_i; valid: ``(N, K)``;
+    gidx: ``(N·K,)`` global point index b·M + j.
+    """
+
+    d: Tensor
+    x: Tensor
+    y: Tensor
+    t: Tensor
+    t0: Tensor
+    offset: Tensor
+    cos: Tensor
+    valid: Tensor
+    gidx: Tensor
+
+
+def _pair_geometry(origins: Tensor, dirs: Tensor, ex: Tensor, ey: Tensor, idx: Tensor, valid: Tensor,
+                   positions: Tensor, normals: Tensor) -> _Pairs:
+    """eq. 1's x_ij, y_ij, t_ij, t⁰_i, offset and cosine for rays ``(B, n, 3)`` and candidates ``idx`` ``(B, n, K)`` of points ``(B, M, 3)``."""
+    B, n, K = idx.shape
+    M = positions.shape[1]
+    N = B * n  # rays of the chunk
+    # feature-first layout: (3, N) per ray, (3, N, K) per pair
+    o, d, ex_, ey_ = (v.float().reshape(N, 3).t().contiguous() for v in (origins, dirs, ex, ey))
+    gidx = (idx + (torch.arange(B, device=idx.device) * M).view(B, 1, 1)).reshape(-1)  # b·M + j
+    # masked slots point at a real point (finite geometry); the softmax removes them
+    p = positions.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # p_j
+    nj = normals.float().reshape(B * M, 3).index_select(0, gidx).t().contiguous().view(3, N, K)  # n_j
+    valid = valid.reshape(N, K)
+    rel = p - o.unsqueeze(-1)  # p_j − o_i
+    x = _dot3(rel, ex_.unsqueeze(-1))  # x_ij = (p_j − o_i)ᵀ e_x       (N, K)
+    y = _dot3(rel, ey_.unsqueeze(-1))  # y_ij = (p_j − o_i)ᵀ e_y
+    t = _dot3(rel, d.unsqueeze(-1))  # t_ij = d_iᵀ (p_j − o_i)
+    # t⁰_i: depth of the nearest valid candidate in front of the camera
+    big = torch.finfo(t.dtype).max
+    t0 = torch.where(valid, t, torch.full_like(t, big)).min(-1, keepdim=True).values
+    t0 = torch.where(valid.any(-1, keepdim=True), t0, torch.zeros_like(t0))
+    # eq. 1: g_ij = [x, y, t − t⁰],  h_ij = [d_i, x e_x + y e_y, n_jᵀ d_i]
+    offset = x.unsqueeze(0) * ex_.unsqueeze(-1) + y.unsqueeze(0) * ey_.unsqueeze(-1)  # (3, N, K)
+    cos = _dot3(nj, d.unsqueeze(-1)).unsqueeze(0)  # n_jᵀ d_i, (1, N, K)
+    return _Pairs(d=d, x=x, y=y, t=t, t0=t0, offset=offset, cos=cos, valid=valid, gidx=gidx)
+
+
+def _cues(z: Tensor, alpha: Tensor, alpha_bg: Tensor, prob: Tensor, logp: Tensor, valid: Tensor, t: Tensor,
+          x: Tensor, y: Tensor, weight_eps: float) -> AttentionResult:
+    """§3.3: d̂_i = Σ α_ij t_ij / (Σ α_ij + ε), the entropy over K + 1 slots, the gap of the two largest point
+    weights and the perpendicular distance of the heaviest point; every input ``(B, n, K)`` (+1 for prob/logp)."""
+    K = alpha.shape[-1]
+    mass = alpha.sum(-1)
+    depth = (alpha * t).sum(-1) / (mass + weight_eps)
+    full_valid = torch.cat([valid, torch.ones_like(valid[..., :1])], dim=-1)
+    safe_logp = torch.where(full_valid, logp, torch.zeros_like(logp))
+    entropy = -(prob * safe_logp).sum(-1)
+    if K >= 2:
+        top2 = torch.topk(alpha, 2, dim=-1).values
+        gap = top2[..., 0] - top2[..., 1]
+    else:
+        gap = alpha[..., 0]
+    top = alpha.argmax(-1, keepdim=True)
+    r = torch.sqrt((x * x + y * y).clamp_min(1e-20))
+    perp = torch.gather(r, -1, top).squeeze(-1)
+    any_valid = valid.any(-1)
+    perp = torch.where(any_valid, perp, torch.zeros_like(perp))
+    return AttentionResult(z=z, depth=depth, mass=mass, entropy=entropy, gap=gap, perp=perp,
+                           alpha=alpha, alpha_bg=alpha_bg, count=valid.sum(-1))

@@ -1,0 +1,295 @@
+"""The render's stages (§3.2–3.3), in the paper's order: project → knn → attention → retrieval → cues → decode.
+
+Per target camera :func:`project` builds the rays and the projected-point index once; then per chunk of
+pixels :func:`find_neighbours` (N_i), :func:`attend` (eq. 1–2: z_i and the per-ray cue values) and
+:func:`retrieve` (x_i = o_i + d̂_i d_i and the context colours W); the chunks are joined into frame
+maps (:class:`RayFeatures` → :class:`Cues`) and :func:`decode` turns [Z, cues] and W into RGB.
+``PointWeave.render`` is the loop around them. Each stage is a plain function of typed values, so a
+faster kernel can replace one stage and be checked against it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, fields
+
+import torch
+from torch import Tensor
+
+from ..cameras import Cameras
+from ..options import RenderPlan
+from .attention import AttentionResult, RayPointAttention, ray_frame
+from .decoder import NAFDecoder
+from .knn import ProjectedPointIndex
+from .points import PointSet
+from .retrieval import retrieve_context
+
+__all__ = ["TargetRays", "Neighbours", "RayFeatures", "Cues", "StageTimer", "point_table", "project",
+           "find_neighbours", "attend", "retrieve", "entropy_scale", "decode", "pixel_chunks", "k_levels",
+           "adaptive_radius2", "NUM_CUES"]
+
+NUM_CUES = 5  # depth, point-attention mass, entropy, top-2 gap, perpendicular distance
+
+
+class StageTimer:
+    """Adds the seconds of each stage to ``sink[name]`` (synchronizing CUDA around each stage); no-op without a sink."""
+
+    def __init__(self, sink: dict | None, device: torch.device, clock=time.perf_counter):
+        self.sink = sink
+        self.cuda = device.type == "cuda"
+        self.clock = clock
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        if self.sink is None:
+            yield
+            return
+        if self.cuda:
+            torch.cuda.synchronize()
+        t0 = self.clock()
+        yield
+        if self.cuda:
+            torch.cuda.synchronize()
+        self.sink[name] = self.sink.get(name, 0.0) + self.clock() - t0
+
+
+def pixel_chunks(n: int, chunk: int, min_tail: int = 16) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering ``range(n)``; a tail shorter than ``min_tail`` joins the previous
+    chunk (BLAS takes other code paths for a handful of rows, and the result must not depend on
+    the chunking)."""
+    bounds = [(s, min(n, s + chunk)) for s in range(0, n, chunk)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] < min_tail:
+        (a, _), (_, b) = bounds[-2], bounds[-1]
+        bounds[-2:] = [(a, b)]
+    return bounds
+
+
+def point_table(points: PointSet, K: int) -> Tensor:
+    """``(R + 1, B·M + K, C)``: [b_j; A_jᵀ] per point for the aggregation (see ``attention.weave``), then K zero
+    rows for the masked slots."""
+    B, M, C = points.base.shape
+    R = points.mats.shape[-1]
+    table = torch.cat([points.base.float().unsqueeze(1), points.mats.float().permute(0, 3, 1, 2)], dim=1)
+    table = table.transpose(0, 1).reshape(R + 1, B * M, C)
+    return torch.cat([table, table.new_zeros(R + 1, K, C)], dim=1)
+
+
+def adaptive_radius2(target: Cameras, context: Cameras, stride: int, k_radius: float) -> Tensor:
+    """``(B,)`` squared adaptive-K radius in target pixels: ``k_radius`` lifting cells of the context views,
+    scaled by the focal ratio (a target camera that zooms in sees the context grid's cells larger)."""
+    def focal(K: Tensor) -> Tensor:
+        return torch.sqrt((K[..., 0, 0] * K[..., 1, 1]).abs().float())
+
+    ratio = focal(target.K) / focal(context.K).mean(-1)
+    return (k_radius * stride * ratio) ** 2
+
+
+def k_levels(uv: Tensor, idx: Tensor, valid: Tensor, queries: Tensor, radius2: Tensor, k_min: int, K: int) -> Tensor:
+    """``(n,)`` long: each pixel's candidate count under adaptive K (the same for every batch element: the max).
+
+    ``uv`` ``(B, M, 2)`` projected points, ``idx``/``valid`` ``(B, n, K)``, ``queries`` ``(n, 2)`` pixel centres:
+    the candidates within the radius, rounded up to a multiple of ``k_min``, clamped to [k_min, K].
+    """
+    with torch.no_grad():
+        cand = torch.gather(uv.float(), 1, idx.reshape(idx.shape[0], -1, 1).expand(-1, -1, 2)).view(*idx.shape, 2)
+        d2 = ((cand - queries.to(cand.dtype).unsqueeze(1)) ** 2).sum(-1)  # (B, n, K)
+        inside = (valid & (d2 <= radius2.view(-1, 1, 1))).sum(-1).amax(0)  # (n,)
+        levels = torch.div(inside + k_min - 1, k_min, rounding_mode="floor") * k_min
+        return levels.clamp(k_min, K)
+
+
+# ---------------------------------------------------------------------------------------------- project
+@dataclass
+class TargetRays:
+    """One target camera's rays and the point set projected into it (stage ``project``); N = H·W pixels, row-major.
+
+    Attributes:
+        origins, dirs: ``(B, N, 3)`` o_i and the unit d_i. ex, ey: ``(B, N, 3)`` the ray frame's axes.
+        uv: ``(B, M, 2)`` every point's pixel position in the target. index: per batch element, the
+            projected-point index over ``uv`` of the points in front of the camera.
+        radius2: ``(B,)`` squared adaptive-K radius in target pixels, or None for a fixed K.
+    """
+
+    origins: Tensor
+    dirs: Tensor
+    ex: Tensor
+    ey: Tensor
+    uv: Tensor
+    index: list[ProjectedPointIndex]
+    radius2: Tensor | None
+
+    def rays(self, s0: int, s1: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(origins, dirs, ex, ey)`` of pixels ``s0:s1``, each ``(B, n, 3)``."""
+        return self.origins[:, s0:s1], self.dirs[:, s0:s1], self.ex[:, s0:s1], self.ey[:, s0:s1]
+
+
+def project(points: PointSet, cam: Cameras, plan: RenderPlan, stride: int, depth_eps: float,
+            timer: StageTimer) -> TargetRays:
+    """Project the points into target ``cam`` (batch ``(B,)``) and index them; the rays and their frames."""
+    B = points.batch_size
+    N = cam.height * cam.width
+    with timer("knn"), torch.no_grad():
+        uv, z = cam.project(points.positions.detach().float())
+        in_front = z > depth_eps
+        index = [ProjectedPointIndex(uv[b], in_front[b], backend=plan.knn_backend, workers=torch.get_num_threads())
+                 for b in range(B)]
+    origins, dirs = cam.rays()
+    origins = origins.reshape(B, N, 3).float()
+    dirs = dirs.reshape(B, N, 3).float()
+    ex, ey = ray_frame(dirs, cam.w2c.float())
+    radius2 = adaptive_radius2(cam, points.cameras, stride, plan.k_radius) if plan.adaptive else None
+    return TargetRays(origins=origins, dirs=dirs, ex=ex, ey=ey, uv=uv, index=index, radius2=radius2)
+
+
+# ---------------------------------------------------------------------------------------------- knn
+@dataclass
+class Neighbours:
+    """N_i for a chunk of n pixels: ``idx`` ``(B, n, K)`` long point indices, nearest first; ``valid`` ``(B, n, K)``
+    bool (False: fewer than K points in front of the camera); ``queries`` ``(n, 2)`` the pixel centres."""
+
+    idx: Tensor
+    valid: Tensor
+    queries: Tensor
+
+
+def find_neighbours(target: TargetRays, queries: Tensor, K: int) -> Neighbours:
+    """The K nearest projected points of each pixel centre ``queries`` ``(n, 2)``, per batch element."""
+    found = [ix.query(queries, K) for ix in target.index]
+    return Neighbours(idx=torch.stack([f[0] for f in found]), valid=torch.stack([f[1] for f in found]),
+                      queries=queries)
+
+
+# ---------------------------------------------------------------------------------------------- attention
+@dataclass
+class RayFeatures:
+    """The attention's per-ray outputs, ``(B, n, ...)`` for n rays (a chunk, or a whole frame once joined).
+
+    Attributes:
+        z: ``(B, n, C)`` z_i (eq. 2). depth: ``(B, n)`` d̂_i. mass: ``(B, n)`` Σ_j α_ij. entropy: ``(B, n)``
+            over the candidates and the background. gap: ``(B, n)`` α_(1) − α_(2). perp: ``(B, n)`` the
+            heaviest point's distance to the ray. count: ``(B, n)`` valid candidates.
+        slots: ``(n,)`` long, the K each pixel attended over (adaptive K), or None (all K).
+    """
+
+    z: Tensor
+    depth: Tensor
+    mass: Tensor
+    entropy: Tensor
+    gap: Tensor
+    perp: Tensor
+    count: Tensor
+    slots: Tensor | None = None
+
+    @classmethod
+    def from_attention(cls, res: AttentionResult, slots: Tensor | None = None) -> RayFeatures:
+        return cls(z=res.z, depth=res.depth, mass=res.mass, entropy=res.entropy, gap=res.gap, perp=res.perp,
+                   count=res.count, slots=slots)
+
+    @classmethod
+    def join(cls, parts: list[RayFeatures]) -> RayFeatures:
+        """Chunks in pixel order -> the whole frame (``slots`` along its only axis, the rest along axis 1)."""
+        kw = {f.name: torch.cat([getattr(p, f.name) for p in parts], 1) for f in fields(cls) if f.name != "slots"}
+        slots = None if parts[0].slots is None else torch.cat([p.slots for p in parts])
+        return cls(**kw, slots=slots)
+
+
+def attend(attention: RayPointAttention, points: PointSet, table: Tensor, target: TargetRays, near: Neighbours,
+           s0: int, s1: int, plan: RenderPlan) -> RayFeatures:
+    """Ray-to-point attention for pixels ``s0:s1``; under adaptive K, each pixel over its first ``k_levels``."""
+    rays = target.rays(s0, s1)
+    if not plan.adaptive:
+        res = attention(*rays, near.idx, near.valid, points.positions, points.dirs, table)
+        return RayFeatures.from_attention(res)
+    levels = k_levels(target.uv, near.idx, near.valid, near.queries, target.radius2, plan.k_min, plan.K)
+    return _attend_grouped(attention, rays, near, levels, points, table)
+
+
+def _attend_grouped(attention: RayPointAttention, rays: tuple[Tensor, ...], near: Neighbours, levels: Tensor,
+                    points: PointSet, table: Tensor) -> RayFeatures:
+    """The attention with pixel i over its first ``levels[i]`` candidates; one call per distinct level.
+
+    ``near`` ``(B, n, K)`` sorted nearest first, ``levels`` ``(n,)``.
+    """
+    B, n, _ = near.idx.shape
+    out: dict[str, Tensor] = {}
+    for level in torch.unique(levels).tolist():
+        rows = torch.nonzero(levels == level).squeeze(-1)
+        res = attention(*(r.index_select(1, rows) for r in rays), near.idx[:, rows, :level],
+                        near.valid[:, rows, :level], points.positions, points.dirs, table)
+        for name in ("z", "depth", "mass", "entropy", "gap", "perp", "count"):
+            value = getattr(res, name)
+            if name not in out:
+                out[name] = value.new_zeros(B, n, *value.shape[2:])
+            out[name][:, rows] = value
+    return RayFeatures(**out, slots=levels)
+
+
+# ---------------------------------------------------------------------------------------------- retrieval
+def retrieve(points: PointSet, target: TargetRays, feats: RayFeatures, s0: int, s1: int, log_depths: Tensor,
+             views: list[int], clip: float, enabled: bool) -> Tensor:
+    """W for pixels ``s0:s1``: ``(B, n, 5·V_c)`` colours, validity and occlusion of x_i = o_i + d̂_i d_i in the
+    retrieval views (§3.3); all zeros when retrieval is off (``log_depths`` ``(B, V, 1, H, W)``)."""
+    x = target.origins[:, s0:s1] + feats.depth.unsqueeze(-1) * target.dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
+    wmap = retrieve_context(x, points.images, points.cameras, log_depths, views, clip=clip)
+    return wmap if enabled else torch.zeros_like(wmap)
+
+
+# ---------------------------------------------------------------------------------------------- cues
+@dataclass
+class Cues:
+    """The five reliability cues of §3.3 as ``(B, H, W)`` maps, raw (as ``render`` returns them).
+
+    depth: d̂. mass: Σ_j α_ij. entropy: of the attention over K + 1 slots. gap: top-2 point weight gap.
+    perp: the heaviest point's perpendicular distance to the ray.
+    """
+
+    depth: Tensor
+    mass: Tensor
+    entropy: Tensor
+    gap: Tensor
+    perp: Tensor
+
+    @classmethod
+    def from_rays(cls, feats: RayFeatures, height: int, width: int) -> Cues:
+        B = feats.depth.shape[0]
+        return cls(**{name: getattr(feats, name).reshape(B, height, width)
+                      for name in ("depth", "mass", "entropy", "gap", "perp")})
+
+    def decoder_input(self, entropy_scale: Tensor | float | None) -> Tensor:
+        """``(B, 5, H, W)``: [log d̂, mass, entropy · scale, gap, perp], the cue channels of Z̃ = [Z, cues].
+
+        The depth enters as log d̂ (bounded, a shift under rescaling); ``entropy_scale`` from
+        :func:`entropy_scale` (None: unscaled).
+        """
+        entropy = self.entropy.unsqueeze(1)
+        if entropy_scale is not None:
+            entropy = entropy * entropy_scale
+        return torch.cat([torch.log(self.depth.unsqueeze(1).clamp_min(1e-6)), self.mass.unsqueeze(1), entropy,
+                          self.gap.unsqueeze(1), self.perp.unsqueeze(1)], dim=1)
+
+
+def entropy_scale(plan: RenderPlan, slots: Tensor | None, height: int, width: int) -> Tensor | float | None:
+    """The factor that brings the entropy cue to the trained K: ``(1, 1, H, W)`` per pixel under adaptive K, a
+    number for another fixed K, None (no change) at the trained K.
+
+    The entropy over K + 1 slots grows like log(K + 1): the decoder sees it rescaled to the trained K (an
+    identity at that K), so K stays a render-time dial. Measured on fern / fox (3 triplets, 256², shipped
+    weights): raw entropy at K = 10 lost 1.2 / 2.2 dB against K = 20, rescaled 0.0 / 0.2 dB.
+    """
+    k0 = plan.trained_k
+    if slots is not None:  # per pixel: the K each pixel attended over
+        slots = slots.reshape(1, 1, height, width)
+        return torch.where(slots == k0, 1.0, math.log(k0 + 1) / torch.log(slots.float() + 1))
+    if plan.K != k0:
+        return math.log(k0 + 1) / math.log(plan.K + 1)
+    return None
+
+
+# ---------------------------------------------------------------------------------------------- decode
+def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor) -> Tensor:
+    """φ_Z([Z, cues]) + φ_W(W) → NAFNet → RGB ``(B, 3, H, W)``; z ``(B, C, H, W)``, cues ``(B, 5, H, W)`` from
+    :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``."""
+    return decoder(torch.cat([z, cues], dim=1), wmap)

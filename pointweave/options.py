@@ -1,0 +1,204 @@
+"""Inference options: how to encode and render with a model, never what the model is.
+
+:class:`RenderOptions` is passed to ``PointWeave.encode(context, options)`` (its point budget) and
+``PointWeave.render(points, cameras, options)`` (everything else). Its ``None`` fields mean "the
+model's default" (the trained K, the preset's point budget, the device's chunk), so
+``RenderOptions()`` renders as the model was meant to be used, and
+``dataclasses.replace(options, K=10)`` is a variant. ``pointweave.presets.default_options(cfg)``
+spells the defaults out. Nothing here is ever written into a model or its :class:`ModelConfig`.
+
+:class:`RenderPlan` is what ``render`` runs: the options with every default resolved against the
+model and the device (see :meth:`RenderOptions.plan`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import torch
+
+from .errors import PointWeaveError
+
+__all__ = ["PointBudget", "RenderOptions", "RenderPlan", "KNN_BACKENDS", "DEFAULT_CHUNK", "MIN_CHUNK"]
+
+KNN_BACKENDS = ("auto", "kdtree", "torch")
+#: Target pixels per chunk of the per-pixel stages by device type: 2048 keeps the per-pair tensors in
+#: cache on a CPU (25 % faster than 8192 at 256², K = 20); on CUDA fewer, larger kernels pay.
+DEFAULT_CHUNK = {"cpu": 2048, "cuda": 65536}
+MIN_CHUNK = 16  # fewer rows and BLAS takes other code paths, so the result would depend on the chunking
+BUDGET_MODES = ("off", "merge", "confidence", "merge+confidence")
+
+
+@dataclass(frozen=True)
+class PointBudget:
+    """The adaptive point budget applied at the end of ``encode`` (see :mod:`pointweave.model.budget`).
+
+    Points are lifted from every context pixel on the stride-4 grid, so a surface seen by several
+    views carries one copy per view, and cells whose depth match was unsure carry points of
+    little use. The budget drops, in this order:
+
+    * ``grid_step``: all but every ``grid_step``-th point per axis of each view's lifting grid
+      (1 keeps all; 2 is the "stride 8" setting: M / 4). With ``detail_depth`` and/or
+      ``detail_color`` set, the thinning is adaptive: a block of ``grid_step`` × ``grid_step``
+      cells whose log-depth range (in its own view) exceeds ``detail_depth``, or whose cell-colour
+      range (max over RGB of max − min of the cells' mean colours) exceeds ``detail_color``,
+      keeps all of its points; only flat, uniform blocks are thinned.
+    * confidence (modes ``"confidence"`` and ``"merge+confidence"``): points whose confidence,
+      the cost volume's largest match probability, is below ``min_confidence`` (with D
+      candidates it lies in [1/D, 1]).
+    * merge (modes ``"merge"`` and ``"merge+confidence"``): a point of view v that projects into
+      a cell of an earlier view u < v holding a kept point at the same depth
+      (``|log z_u(p) − log z_u(kept)| < merge_tolerance``) is a duplicate of that point and is
+      dropped; the earlier view's copy stays.
+
+    Attributes:
+        mode: ``"off"``, ``"merge"``, ``"confidence"`` or ``"merge+confidence"``.
+        merge_tolerance: relative depth agreement for the merge test (log-depth difference).
+        min_confidence: confidence threshold of the confidence test.
+        grid_step: keep every ``grid_step``-th lifting-grid point per axis (1 = all).
+        detail_depth: log-depth range above which a block keeps every point (None: not tested).
+        detail_color: colour range (in [0, 1] units) above which a block keeps every point
+            (None: not tested).
+        in_training: apply the budget in training mode too (default off: the shipped weights were
+            trained on the full point set, and the budget is an inference-time saving).
+    """
+
+    mode: Literal["off", "merge", "confidence", "merge+confidence"] = "off"
+    merge_tolerance: float = 0.05
+    min_confidence: float = 0.1
+    grid_step: int = 1
+    detail_depth: float | None = None
+    detail_color: float | None = None
+    in_training: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in BUDGET_MODES:
+            raise PointWeaveError(f"unknown point budget mode {self.mode!r}; valid: {', '.join(BUDGET_MODES)}")
+        if int(self.grid_step) != self.grid_step or self.grid_step < 1:
+            raise PointWeaveError(f"point budget grid_step must be an integer >= 1, got {self.grid_step}")
+        if not self.merge_tolerance >= 0 or not 0 <= self.min_confidence <= 1:
+            raise PointWeaveError("point budget needs merge_tolerance >= 0 and min_confidence in [0, 1], got "
+                                  f"{self.merge_tolerance} and {self.min_confidence}")
+        for name in ("detail_depth", "detail_color"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise PointWeaveError(f"point budget {name} must be >= 0 or None, got {value}")
+
+    @property
+    def adaptive(self) -> bool:
+        """True when ``grid_step`` thinning spares blocks with depth or colour detail."""
+        return self.grid_step > 1 and (self.detail_depth is not None or self.detail_color is not None)
+
+    @property
+    def merges(self) -> bool:
+        return self.mode in ("merge", "merge+confidence")
+
+    @property
+    def thresholds(self) -> bool:
+        return self.mode in ("confidence", "merge+confidence")
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the budget keeps every point."""
+        return self.mode == "off" and self.grid_step == 1
+
+    def describe(self) -> str:
+        """One phrase: ``off``, ``merge (grid step 2)``, ``adaptive stride (colour detail 0.1)``, ..."""
+        text = "adaptive stride" if self.adaptive and self.mode == "off" else self.mode
+        extras = []
+        if self.grid_step > 1:
+            extras.append(f"grid step {self.grid_step}")
+        if self.adaptive:
+            extras += [f"{what} detail {value:g}" for what, value in (("depth", self.detail_depth),
+                                                                      ("colour", self.detail_color)) if value is not None]
+        return text + (f" ({', '.join(extras)})" if extras else "")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """What ``encode``/``render`` may be asked to do differently; ``None`` = the model's default.
+
+    Attributes:
+        K: candidates per ray (≥ 1). None: the K the model was trained at (``cfg.knn_k``, 20). Any K
+            works at render time: the entropy cue is rescaled to the trained K (see ``Cues``).
+        k_min: adaptive K per pixel (issue #7). None or 0, or k_min ≥ K: every pixel attends over K
+            candidates, as the paper does. Otherwise a pixel attends over the candidates that project
+            within ``k_radius`` context-grid cells of it (``k_radius · stride`` pixels, scaled by the
+            target/context focal ratio), rounded up to a multiple of ``k_min`` and clamped to
+            [k_min, K]: where the point budget thinned the points (flat regions), fewer candidates
+            fall in that radius, and the attention, the render's largest cost, shrinks with them.
+        k_radius: the adaptive-K radius in context lifting-grid cells (> 0); 1.8 holds ≈ 20 points of
+            two views at the full stride-4 density (2 · π · 1.8² ≈ 20).
+        point_budget: the budget ``encode`` applies (None: the preset's, ``presets.POINT_BUDGETS``).
+        chunk: target pixels per chunk of the per-pixel stages (≥ 16; None: :data:`DEFAULT_CHUNK` for
+            the points' device). The result does not depend on it, bit for bit.
+        knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
+        retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is all
+            zeros, so the decoder sees only the point features and cues.
+    """
+
+    K: int | None = None
+    k_min: int | None = None
+    k_radius: float = 1.8
+    point_budget: PointBudget | None = None
+    chunk: int | None = None
+    knn_backend: Literal["auto", "kdtree", "torch"] = "auto"
+    retrieval: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.point_budget, dict):  # from asdict() output (JSON, checkpoints)
+            object.__setattr__(self, "point_budget", PointBudget(**self.point_budget))
+        if self.K is not None and not (_is_int(self.K) and self.K >= 1):
+            raise PointWeaveError(f"render option K must be an integer >= 1 (or None for the model's), got {self.K!r}")
+        if self.k_min is not None and not (_is_int(self.k_min) and self.k_min >= 0):
+            raise PointWeaveError(f"render option k_min must be an integer >= 0 (0 or None: a fixed K), got "
+                                  f"{self.k_min!r}")
+        if not (isinstance(self.k_radius, (int, float)) and self.k_radius > 0):
+            raise PointWeaveError(f"render option k_radius must be > 0 context-grid cells, got {self.k_radius!r}")
+        if self.chunk is not None and not (_is_int(self.chunk) and self.chunk >= MIN_CHUNK):
+            raise PointWeaveError(f"render option chunk must be an integer >= {MIN_CHUNK} pixels, got {self.chunk!r}")
+        if self.knn_backend not in KNN_BACKENDS:
+            raise PointWeaveError(f"unknown knn backend {self.knn_backend!r}; valid: {', '.join(KNN_BACKENDS)}")
+        if self.point_budget is not None and not isinstance(self.point_budget, PointBudget):
+            raise PointWeaveError(f"render option point_budget must be a PointBudget or None, got "
+                                  f"{type(self.point_budget).__name__}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def plan(self, trained_k: int, device: torch.device | str) -> RenderPlan:
+        """These options resolved for a model trained at K = ``trained_k`` rendering on ``device``."""
+        K = self.K if self.K is not None else int(trained_k)
+        chunk = self.chunk if self.chunk is not None else DEFAULT_CHUNK.get(torch.device(device).type,
+                                                                             DEFAULT_CHUNK["cpu"])
+        k_min = self.k_min if self.k_min is not None and 1 <= self.k_min < K else None  # 0 or >= K: a fixed K
+        return RenderPlan(K=K, trained_k=int(trained_k), chunk=chunk, k_min=k_min, k_radius=float(self.k_radius),
+                          knn_backend=self.knn_backend, retrieval=bool(self.retrieval))
+
+
+@dataclass(frozen=True)
+class RenderPlan:
+    """The options ``render`` runs with, every default resolved.
+
+    Attributes:
+        K: candidates per ray; trained_k: the K the decoder was trained with (the entropy reference).
+        chunk: target pixels per chunk. k_min: adaptive K's step, or None for a fixed K.
+        k_radius, knn_backend, retrieval: as in :class:`RenderOptions`.
+    """
+
+    K: int
+    trained_k: int
+    chunk: int
+    k_min: int | None
+    k_radius: float
+    knn_backend: str
+    retrieval: bool
+
+    @property
+    def adaptive(self) -> bool:
+        return self.k_min is not None
