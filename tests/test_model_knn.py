@@ -10,7 +10,7 @@ from pointweave.cameras import Cameras, pixel_grid
 from pointweave.model.knn import ProjectedPointIndex, brute_force_knn
 from pointweave.model.synthetic import intrinsics, look_at_w2c
 
-BACKENDS = ["kdtree", "torch"]
+BACKENDS = ["binned", "kdtree", "torch"]
 
 
 def _check(uv: torch.Tensor, valid: torch.Tensor, queries: torch.Tensor, k: int, backend: str, **kw) -> None:

@@ -13,6 +13,9 @@ force bit for bit:
 
 Backends (``"auto"`` picks by device):
 
+* ``"binned"`` (CPU, the ``"auto"`` choice there): the points binned into screen tiles and a ring
+  search per query in C (:mod:`.knn_binned`); it needs a C compiler at first use and falls back
+  to ``"kdtree"`` (one warning line) without one.
 * ``"kdtree"`` (CPU): scipy's cKDTree over the projected in-front points, queried with k = K + 1;
   rows where the (K+1)-th distance is within 1e-9 (relative) of the K-th are re-solved with a
   ball query of that radius, so ties at the K-th place are resolved by index like brute force.
@@ -70,17 +73,27 @@ class ProjectedPointIndex:
     Args:
         uv: ``(M, 2)`` projected pixel coordinates (any float dtype, any device).
         valid: ``(M,)`` bool, True for points in front of the camera with finite projections.
-        backend: ``"auto"``, ``"kdtree"`` or ``"torch"``.
+        backend: ``"auto"``, ``"binned"``, ``"kdtree"`` or ``"torch"``.
         workers: threads for the cKDTree query (−1: all cores).
         chunk_elems: bound on queries × points per brute-force chunk (torch backend; default 2^22
             on the CPU, 2^24 on a GPU, i.e. 32 MiB / 128 MiB of float64 distances).
+        extent: ``(u0, v0, u1, v1)`` screen region the queries cover (binned backend: the tiled
+            region; default the points' own); the result never depends on it, only the speed.
     """
 
     def __init__(self, uv: Tensor, valid: Tensor, backend: str = "auto", workers: int = 1,
-                 chunk_elems: int | None = None):
+                 chunk_elems: int | None = None, extent: tuple[float, float, float, float] | None = None):
         if backend == "auto":
-            backend = "kdtree" if uv.device.type == "cpu" else "torch"
-        if backend not in ("kdtree", "torch"):
+            # binned over cKDTree by measurement (templeRing shipped weights, 4 views, 7357 points, 256²
+            # queries in 2048-pixel chunks, 1 thread, CPU time, 3 target views): K = 5: 25-31 ms against
+            # 65-273 ms; K = 20: 68-72 ms against 173-217 ms, identical results
+            backend = "binned" if uv.device.type == "cpu" else "torch"
+        if backend == "binned":
+            from . import knn_binned
+
+            if not knn_binned.available():
+                backend = "kdtree"  # kernels.load warned once
+        if backend not in ("binned", "kdtree", "torch"):
             raise ValueError(f"unknown KNN backend {backend!r}")
         self.backend = backend
         self.device = uv.device
@@ -90,17 +103,22 @@ class ProjectedPointIndex:
         self.chunk_elems = chunk_elems
         with torch.no_grad():
             valid = valid & torch.isfinite(uv).all(-1)
-            if backend == "kdtree":
-                from scipy.spatial import cKDTree
-
+            if backend in ("kdtree", "binned"):
                 ok = valid.cpu().numpy().astype(bool)
                 self.ids = np.nonzero(ok)[0].astype(np.int64)
                 self.pts = uv.detach().cpu().double().numpy()[self.ids]
+            if backend == "kdtree":
+                from scipy.spatial import cKDTree
+
                 self.tree = cKDTree(self.pts) if len(self.ids) else None
+            elif backend == "binned":
+                from .knn_binned import BinnedIndex
+
+                self.binned = BinnedIndex(self.pts, self.ids, extent)
             else:
                 self.ids_t = torch.nonzero(valid).squeeze(-1)  # ascending
                 self.pts_t = uv.detach().to(torch.float64)[self.ids_t]
-        self.num_points = len(self.ids) if backend == "kdtree" else int(self.ids_t.numel())
+        self.num_points = len(self.ids) if backend != "torch" else int(self.ids_t.numel())
 
     # ------------------------------------------------------------------ public
     def query(self, queries: Tensor, k: int) -> tuple[Tensor, Tensor]:
@@ -108,6 +126,9 @@ class ProjectedPointIndex:
         if k < 1:
             raise ValueError(f"K must be >= 1, got {k}")
         with torch.no_grad():
+            if self.backend == "binned":
+                idx, mask = self.binned.query(queries.detach().cpu().double().numpy(), k, threads=self.workers)
+                return torch.from_numpy(idx).to(self.device), torch.from_numpy(mask).to(self.device)
             if self.backend == "kdtree":
                 idx, mask = self._query_kdtree(queries.detach().cpu().double().numpy(), k)
                 return torch.from_numpy(idx).to(self.device), torch.from_numpy(mask).to(self.device)
