@@ -40,6 +40,10 @@ class ImportOptions:
     scene: str | None = None
     near_far: NearFarConfig = field(default_factory=NearFarConfig)
     progress: bool = True
+    # known cameras without depth bounds: triangulate two-view points with the known poses
+    # (ingest.triangulate) for per-view near/far; measured on fox (transforms.json, 256²,
+    # 10 triplets): 21.64 → 26.46 dB against the default 0.05–100 range
+    triangulate: bool = True
 
 
 def sorted_images(folder: Path) -> list[Path]:
@@ -72,5 +76,24 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
             scene = write_scene(tmp, posed, provenance, max_size=options.working_size, progress=options.progress,
                                 skip=report.skip)
         report.images_registered = len(scene)
+        if options.triangulate and any(v.near is None or v.far is None for v in scene.views):
+            with report.stage("triangulate"):
+                _triangulate_near_far(scene, tmp, report, options)
         report.save(tmp)
     return Scene.load(out), report
+
+
+def _triangulate_near_far(scene: Scene, folder: Path, report: IngestReport, options: ImportOptions) -> None:
+    """Near/far for the views without from points triangulated with the known poses; the points are
+    kept beside the Scene (``sparse_points.npz``)."""
+    from ..triangulate import POINTS_FILE, triangulate_known_poses, fill_near_far
+
+    points = triangulate_known_poses(scene, progress=options.progress)
+    filled = fill_near_far(scene, points, options.near_far)
+    report.num_points = len(points.xyz)
+    report.details["triangulated"] = {"points": len(points.xyz), "views_given_near_far": filled}
+    if filled < len(scene.views):
+        report.warn(f"{report.source}: {len(scene.views) - filled} of {len(scene.views)} views see too few "
+                    "triangulated points; their near/far stay unset (the model's default depth range)")
+    points.save(folder / POINTS_FILE)
+    scene.save(folder)
