@@ -23,27 +23,23 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from pipelines.cli.scenes import scene_for  # noqa: E402
-from pipelines.evaluation.baselines import forward_splat, nearest_view  # noqa: E402
-from pipelines.evaluation.evaluate import _error_map  # noqa: E402  (the grids of `pointweave eval`)
-from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
-from pipelines.evaluation.plots import line_plot  # noqa: E402
-from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig, adapt  # noqa: E402
-from pointweave.atomic import atomic_file  # noqa: E402
-from pointweave.images import save_image  # noqa: E402
-from pointweave.pretrained import load_model  # noqa: E402
-from pointweave.scene import Scene  # noqa: E402
-from pointweave.views import prepare_views  # noqa: E402
+from pipelines.cli.scenes import scene_for
+from pipelines.evaluation.baselines import forward_splat, nearest_view
+from pipelines.evaluation.evaluate import error_map  # (the grids of `pointweave eval`)
+from pipelines.evaluation.metrics import psnr, ssim
+from pipelines.evaluation.plots import line_plot
+from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig, adapt
+from pointweave.atomic import atomic_file
+from pointweave.images import save_image
+from pointweave.pretrained import load_model
+from pointweave.scene import Scene
+from pointweave.views import prepare_views
 
 DEFAULT_SETS = ["../shared/data/middlebury_templeRing", "../shared/data/fox"]
 
@@ -80,7 +76,7 @@ def score(model, scene: Scene, triplets, size, grid_path: Path | None) -> dict:
             g = gt[0].permute(1, 2, 0).numpy()
             grid_path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_file(grid_path, overwrite=True) as tmp:
-                save_image(tmp, np.concatenate([r, g, _error_map(r, g)], axis=1))
+                save_image(tmp, np.concatenate([r, g, error_map(r, g)], axis=1))
     return {m: {k: float(np.mean(v)) for k, v in d.items()} for m, d in per.items()}
 
 

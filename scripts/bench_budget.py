@@ -28,18 +28,16 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import torch
 
-import torch  # noqa: E402
-
-from pipelines.cli.scenes import scene_for  # noqa: E402
-from pipelines.evaluation.bench import CLOCKS, _entries, _full_point_set, _timed  # noqa: E402
-from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
-from pointweave.atomic import atomic_file  # noqa: E402
-from pointweave.model.budget import apply_budget, parse_budget  # noqa: E402
-from pointweave.presets import PointBudget  # noqa: E402
-from pointweave.pretrained import load_model  # noqa: E402
-from pointweave.views import prepare_views  # noqa: E402
+from pipelines.cli.scenes import scene_for
+from pipelines.evaluation.bench import CLOCKS, bench_entries, full_point_set, timed_call
+from pipelines.evaluation.metrics import psnr, ssim
+from pointweave.atomic import atomic_file
+from pointweave.model.budget import apply_budget, parse_budget
+from pointweave.presets import PointBudget
+from pointweave.pretrained import load_model
+from pointweave.views import prepare_views
 
 SCENES = ["../shared/data/middlebury_templeRing", "../shared/data/fox", "../shared/data/llff_fern"]
 VARIANTS = [
@@ -67,10 +65,10 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
     scene = scene_for(scene_path, Path(args.cache))
     per_variant: dict[str, dict] = {name: {"points": [], "full": [], "psnr": [], "ssim": [], "render_ms": None}
                                     for name, _ in [("full", (None, None, None)), *variants]}
-    for e, (key, entry) in enumerate(_entries(scene, 2, args.triplets)):
+    for e, (key, entry) in enumerate(bench_entries(scene, 2, args.triplets)):
         ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(args.size, args.size))
         gt = tgt.images[0]
-        with _full_point_set(model):
+        with full_point_set(model):
             full = model.encode(ctx)
         if e == 0:
             model.render(full, tgt.cameras)  # warm-up
@@ -79,10 +77,10 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
             run = lambda p=pts, c=tgt.cameras, k=k, kmin=kmin: model.render(p, c, K=k, k_min=kmin)  # noqa: E731
             if e == 0 and (k is not None or kmin is not None):
                 run()  # warm-up for this K
-            out, t = _timed(run, clock, device)
+            out, t = timed_call(run, clock, device)
             times = [t]
             if e == 0:
-                times += [_timed(run, clock, device)[1] for _ in range(args.repeats - 1)]
+                times += [timed_call(run, clock, device)[1] for _ in range(args.repeats - 1)]
                 per_variant[name]["render_ms"] = 1e3 * statistics.median(times)
             image = out.image[0].clamp(0, 1).float()
             rec = per_variant[name]

@@ -16,20 +16,15 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+import torch
 
-import torch  # noqa: E402
-
-from pipelines.training.data import PoolDataset, ProceduralDataset, StepSampler, build_pool, collate, make_loader  # noqa: E402
-from synth.scenes import ProceduralConfig, generate_sample  # noqa: E402
-from synth.textures import texture_bank  # noqa: E402
+from pipelines.training.data import PoolDataset, ProceduralDataset, StepSampler, build_pool, collate, make_loader
+from synth.scenes import ProceduralConfig, generate_sample
+from synth.textures import texture_bank
 
 BATCH = 4
 

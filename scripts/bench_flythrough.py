@@ -26,8 +26,6 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # runnable from a checkout without installing
-    sys.path.insert(0, str(REPO))
 
 TEMPLE = (REPO / ".." / "shared" / "data" / "middlebury_templeRing").resolve()
 
@@ -45,14 +43,11 @@ def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: st
 
     import torch
 
-    from pipelines.render.flythrough import (
-        FlythroughConfig,
-        choose_chunk,
-        fit_intrinsics,
-        model_for_points,
-        render_frames,
-    )
+    from pipelines.render.config import FlythroughConfig
+    from pipelines.render.frame_loop import choose_chunk, render_frames
+    from pipelines.render.inputs import model_for_points
     from pointweave.ply import load_ply
+    from pointweave.views import fit_intrinsics
 
     points, info = load_ply(ply)
     model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=_untrained(checkpoint)))
@@ -78,9 +73,11 @@ def model_only_render(ply: str, size: tuple[int, int], repeats: int, checkpoint:
     """Per-frame time of ``PointWeave.render`` alone on the saved PointSet (after one warm-up)."""
     import torch
 
-    from pipelines.render.flythrough import FlythroughConfig, fit_intrinsics, model_for_points
+    from pipelines.render.config import FlythroughConfig
+    from pipelines.render.inputs import model_for_points
     from pointweave.cameras import Cameras
     from pointweave.ply import load_ply
+    from pointweave.views import fit_intrinsics
 
     points, info = load_ply(ply)
     model, _ = model_for_points(info, FlythroughConfig(checkpoint=checkpoint, untrained=_untrained(checkpoint)))
@@ -116,7 +113,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(peak_frame(ply, (int(h), int(w)), args.budget, args.checkpoint)))
         return 0
 
-    from pipelines.render.flythrough import FlythroughConfig, parse_size, run_flythrough
+    from pipelines.render.config import FlythroughConfig
+    from pipelines.render.flythrough import run_flythrough
+    from pipelines.sizes import parse_size
 
     if not TEMPLE.exists():
         print(f"{TEMPLE} not found: the real photo sets live in ../shared/data beside the checkout", file=sys.stderr)

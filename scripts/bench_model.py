@@ -20,14 +20,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import torch
 
-import torch  # noqa: E402
-
-from pointweave.model import PointWeave  # noqa: E402
-from pointweave.model.synthetic import toy_views  # noqa: E402
+from pointweave.model import PointWeave
+from pointweave.model.synthetic import toy_views
 
 STAGES = ("knn", "attention", "retrieval", "decoder")
 CLOCK = time.perf_counter

@@ -12,16 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ingest.errors import IngestError  # noqa: E402
-from ingest.photos import SfMConfig, ingest_photos, scan_images  # noqa: E402
-from pointweave.errors import PointWeaveError  # noqa: E402
+from ingest.errors import IngestError
+from ingest.photos import SfMConfig, ingest_photos, scan_images
+from pointweave.errors import PointWeaveError
 
 VARIANTS: dict[str, dict] = {
     "default": {},

@@ -20,13 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from ingest.accuracy import pose_accuracy
+from ingest.convert import w2c_from_c2w_opengl
+from ingest.formats.middlebury import read_par
+from ingest.photos import SfMConfig, ingest_photos, reconstruct, scan_images
 
-from ingest.accuracy import pose_accuracy  # noqa: E402
-from ingest.convert import w2c_from_c2w_opengl  # noqa: E402
-from ingest.formats.middlebury import read_par  # noqa: E402
-from ingest.photos import SfMConfig, ingest_photos, reconstruct, scan_images  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 DATA = (REPO / ".." / "shared" / "data").resolve()
 SETS = {

@@ -26,7 +26,6 @@ import torch
 from scipy.spatial.transform import Rotation, Slerp
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 TEMPLE = (REPO / ".." / "shared" / "data" / "middlebury_templeRing").resolve()
 
@@ -62,7 +61,7 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output", default=None)
     args = parser.parse_args(argv)
 
-    from pipelines.render.flythrough import FlythroughConfig
+    from pipelines.render.config import FlythroughConfig
     from pipelines.viewer.live import LiveRenderer, LiveSettings
     from pipelines.viewer.progressive import refine_widths
     from pipelines.viewer.source import load_source

@@ -14,26 +14,18 @@ Not a test (the data lives outside the repository); exits 1 when a check fails.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from pipelines.training.data import SceneDataset, collate  # noqa: E402
-from pointweave.errors import PointWeaveError  # noqa: E402
-from pointweave.scene import Scene  # noqa: E402
+from pipelines.sizes import size_type
+from pipelines.training.data import SceneDataset, collate
+from pointweave.errors import PointWeaveError
+from pointweave.scene import Scene
 
 DEFAULT_CACHE = Path("/work/cache/train_scenes")
-
-
-def _size(text: str) -> tuple[int, int]:
-    w, h = (int(v) for v in text.lower().split("x"))
-    return h, w
 
 
 def check_example(e, V: int, T: int, H: int, W: int) -> list[str]:
@@ -80,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--split", choices=("validation", "training"), default=None,
                         help="only the captures of this split of pipelines.training.real_split")
-    parser.add_argument("--size", type=_size, default=(64, 64), metavar="WxH")
+    parser.add_argument("--size", type=size_type(), default=(64, 64), metavar="WxH")
     parser.add_argument("--items", type=int, default=4, help="items drawn per Scene")
     parser.add_argument("--context", type=int, default=2)
     parser.add_argument("--targets", type=int, default=1)

@@ -28,22 +28,21 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
+import pycolmap
+import torch
+
+from ingest import ingest_any
+from ingest.accuracy import centers_from_w2c
+from ingest.photos import ingest_photos
+from pointweave.atomic import atomic_file
+from pointweave.images import save_image
+from pointweave.pretrained import load_model
+from pointweave.scene import Scene
+from pointweave.views import fit_intrinsics, prepare_views
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import pycolmap  # noqa: E402
-import torch  # noqa: E402
-
-from ingest import ingest_any  # noqa: E402
-from ingest.accuracy import centers_from_w2c  # noqa: E402
-from ingest.photos import ingest_photos  # noqa: E402
-from pointweave.atomic import atomic_file  # noqa: E402
-from pointweave.images import save_image  # noqa: E402
-from pointweave.pretrained import load_model  # noqa: E402
-from pointweave.scene import Scene  # noqa: E402
-from pointweave.views import fit_intrinsics, prepare_views  # noqa: E402
 
 TEMPLE = REPO / ".." / "shared" / "data" / "middlebury_templeRing"
 

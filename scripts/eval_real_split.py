@@ -16,26 +16,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
+import torch
+
+from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene, spread_index, summarize
+from pipelines.training.real_split import VALIDATION
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import torch  # noqa: E402
-
-from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene, photo_set_index, summarize  # noqa: E402
-from pipelines.training.real_split import VALIDATION  # noqa: E402
 
 DEFAULT_CACHE = Path("/work/cache/train_scenes")
 CURVE_DIR = REPO / "out" / "real_eval"
-
-
-def spread_index(scene, gap: int, max_entries: int):
-    n_entries = max(1, len(scene.views) - gap)
-    step = max(1, n_entries // max(1, max_entries))
-    return photo_set_index(scene, gap=gap, step=step, max_entries=max_entries)
 
 
 def checkpoint_step(path: str | None) -> int | None:

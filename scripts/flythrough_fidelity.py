@@ -20,23 +20,23 @@ import argparse
 import json
 import os
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene  # noqa: E402
-from pipelines.evaluation.metrics import psnr, ssim  # noqa: E402
-from pipelines.render.flythrough import FlythroughConfig, parse_size, run_flythrough, working_size  # noqa: E402
-from pipelines.render.frame_sinks import read_png_frames  # noqa: E402
-from pipelines.render.trajectories import save_cameras_json  # noqa: E402
-from pointweave.normalize import Similarity  # noqa: E402
-from pointweave.scene import SCENE_FILE, Scene  # noqa: E402
-from pointweave.views import fit_image, fit_intrinsics  # noqa: E402
+from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene
+from pipelines.evaluation.metrics import psnr, ssim
+from pipelines.render.config import FlythroughConfig
+from pipelines.render.flythrough import run_flythrough
+from pipelines.render.frame_sinks import read_png_frames
+from pipelines.render.inputs import working_size
+from pipelines.render.trajectories import save_cameras_json
+from pipelines.sizes import size_type
+from pointweave.normalize import Similarity
+from pointweave.scene import SCENE_FILE, Scene
+from pointweave.views import fit_image, fit_intrinsics
 
 
 def load_scene(source: str, work: Path) -> Scene:
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("-o", "--out", default="out/fidelity")
-    ap.add_argument("--size", type=parse_size, default=None, help="WxH (default: the photos' aspect, long side 256)")
+    ap.add_argument("--size", type=size_type(), default=None, help="WxH (default: the photos' aspect, long side 256)")
     ap.add_argument("--modes", nargs="+", default=["per-frame", "fixed"], choices=["per-frame", "fixed"])
     ap.add_argument("--checkpoint", default=None)
     args = ap.parse_args(argv)

@@ -26,13 +26,11 @@ import multiprocessing as mp
 import os
 import shutil
 import signal
-import sys
 import time
 import traceback
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "train"
 DEFAULT_CACHE = Path("/work/cache/train_scenes")

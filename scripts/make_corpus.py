@@ -5,14 +5,21 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))
 
-from badinput_corpus import build_corpus, image_corpus  # noqa: E402
+
+def _corpus_module():
+    """``tests/badinput_corpus.py``, the cases the tests build too (loaded by file: tests/ is no package)."""
+    spec = importlib.util.spec_from_file_location("badinput_corpus", REPO / "tests" / "badinput_corpus.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up here
+    spec.loader.exec_module(module)
+    return module
 
 
 def main() -> None:
@@ -31,8 +38,9 @@ def main() -> None:
     from pipelines.cli import main as cli
 
     cli(["export-ply", str(good / "scene"), "-o", str(good / "points.ply"), "--untrained", "--overwrite"])
-    cases = build_corpus(root / "bad", good / "scene", ckpt, good / "points.ply")
-    images = image_corpus(root / "images")
+    corpus = _corpus_module()
+    cases = corpus.build_corpus(root / "bad", good / "scene", ckpt, good / "points.ply")
+    images = corpus.image_corpus(root / "images")
     listing = [{"name": c.name, "command": ["pointweave", *c.argv], "must_name": c.names} for c in cases]
     (root / "cases.json").write_text(json.dumps({"cases": listing, "images": [str(p) for p in images]}, indent=1))
     print(f"{len(cases)} CLI cases and {len(images)} image files under {root} (listed in cases.json)")

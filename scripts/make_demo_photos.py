@@ -9,15 +9,10 @@ non-repetitively textured and neighbouring photos overlap strongly.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # runnable from a checkout without installing
-    sys.path.insert(0, str(REPO))
-
-from synth.scenes import write_photo_folder  # noqa: E402
+from synth.scenes import write_photo_folder
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,18 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipelines.render.auto_path import auto_path  # noqa: E402
-from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS, capture_geometry, frame_support, save_support_png  # noqa: E402
-from pipelines.render.trajectories import auto_trajectory, look_at_w2c, world_up  # noqa: E402
+from pipelines.render.auto_path import auto_path
+from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS, capture_geometry, frame_support, save_support_png
+from pipelines.render.trajectories import auto_trajectory, look_at_w2c, world_up
 
 
 def synthetic_arc(degrees: float, n: int = 24, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

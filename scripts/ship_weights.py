@@ -16,13 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from pointweave.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from pointweave.checkpoint import load_checkpoint, save_checkpoint
 
 
 def stage_record(run: Path) -> dict:

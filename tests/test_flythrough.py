@@ -14,23 +14,18 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from pipelines.cli import main
-from pipelines.render.flythrough import (
-    FlythroughConfig,
-    FlythroughError,
-    choose_chunk,
-    fit_intrinsics,
-    output_paths,
-    parse_size,
-    run_flythrough,
-    trajectory_cameras,
-    working_size,
-)
+from pipelines.render.config import FlythroughConfig, FlythroughError
+from pipelines.render.flythrough import run_flythrough
+from pipelines.render.frame_loop import choose_chunk
+from pipelines.render.inputs import working_size
+from pipelines.render.outputs import output_paths
+from pipelines.render.path_cameras import trajectory_cameras
 from pipelines.render.trajectories import CameraPathError, load_cameras_json
 from pipelines.render.video import read_video_info
 from pointweave.errors import OutputExistsError
 from pointweave.normalize import Similarity
 from pointweave.scene import Scene
-from pointweave.views import fit_image
+from pointweave.views import fit_image, fit_intrinsics
 from synth.scenes import ProceduralConfig, write_scene
 
 FRAMES = 6
@@ -206,19 +201,12 @@ def test_working_size_keeps_aspect_on_the_grid(h, w, long_side):
 @given(H=st.integers(1, 2160), W=st.integers(1, 3840), K=st.integers(1, 64), budget=st.floats(1, 16384),
        preset=st.integers(256, 65536))
 def test_render_chunk_fits_the_budget(H, W, K, budget, preset):
-    from pipelines.render.flythrough import BYTES_PER_PIXEL_CANDIDATE
+    from pipelines.render.config import BYTES_PER_PIXEL_CANDIDATE
 
     chunk = choose_chunk(H, W, K, budget, preset)
     assert 1 <= chunk <= max(256, preset)
     assert chunk == 256 or chunk * K * BYTES_PER_PIXEL_CANDIDATE <= budget * 2**20
     assert chunk == 256 or chunk <= H * W
-
-
-def test_parse_size():
-    assert parse_size("1920x1080") == (1080, 1920)
-    for bad in ("1920", "ax2", "0x10", "1x1"):
-        with pytest.raises(FlythroughError, match="size"):
-            parse_size(bad)
 
 
 def test_chunking_does_not_change_the_frame():
@@ -278,7 +266,7 @@ def test_signal_mid_video_removes_partial_outputs(scene_dir, tmp_path, sig):
 
 def test_ingested_scene_is_reused_only_for_its_own_input(scene_dir, tmp_path, monkeypatch):
     import ingest
-    from pipelines.render.flythrough import resolve_scene
+    from pipelines.render.inputs import resolve_scene
 
     photos = tmp_path / "photos"
     photos.mkdir()

@@ -14,9 +14,11 @@ from conftest import shared_set
 from hypothesis import given
 from hypothesis import strategies as st
 
+from pipelines.render.config import FlythroughConfig, FlythroughError
 from pipelines.render.context_choice import PointSetCache, plan_context, point_set_bytes, view_costs
-from pipelines.render.flythrough import FlythroughConfig, FlythroughError, output_paths, run_flythrough
+from pipelines.render.flythrough import run_flythrough
 from pipelines.render.frame_sinks import read_png_frames
+from pipelines.render.outputs import output_paths
 from pipelines.render.trajectories import load_cameras_json, look_at_w2c, save_camera_path
 from pointweave.scene import Scene
 from synth.scenes import ProceduralConfig, write_scene

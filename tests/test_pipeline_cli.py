@@ -113,7 +113,8 @@ def test_render_missing_points(tmp_path, capsys):
 
 
 def test_render_of_untrained_points_needs_the_flag(tmp_path, capsys):
-    from pipelines.render.flythrough import FlythroughConfig, FlythroughError, model_for_points
+    from pipelines.render.config import FlythroughConfig, FlythroughError
+    from pipelines.render.inputs import model_for_points
     from pointweave.normalize import Similarity
     from pointweave.ply import PlyError, PlyInfo
 

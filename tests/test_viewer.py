@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipelines.render.flythrough import FlythroughConfig, run_flythrough
+from pipelines.render.config import FlythroughConfig
+from pipelines.render.flythrough import run_flythrough
 from pipelines.render.trajectories import (
     CameraPathError,
     camera_path_fps,

@@ -10,7 +10,8 @@ HELP = "Adapt the model to one posed scene (leave-one-out fine-tuning for N seco
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments, size_type
+    from pipelines.cli.model_args import add_model_arguments
+    from pipelines.sizes import size_type
     from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig
 
     d = AdaptConfig()
@@ -20,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", choices=list(PARAM_GROUPS), default=d.params,
                         help="what to fine-tune (default: %(default)s)")
     parser.add_argument("--lr", type=float, default=d.lr)
-    parser.add_argument("--size", type=size_type, default=d.size, metavar="WxH", help="training crop size")
+    parser.add_argument("--size", type=size_type(), default=d.size, metavar="WxH", help="training crop size")
     parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")

@@ -12,8 +12,9 @@ HELP = "Evaluate PSNR/SSIM/LPIPS of the model and the baselines on scenes (Scene
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments, size_type
+    from pipelines.cli.model_args import add_model_arguments
     from pipelines.evaluation.evaluate import METHODS
+    from pipelines.sizes import size_type
 
     parser.add_argument("inputs", nargs="+", help="Scene folders, or dataset folders `pointweave ingest` can import")
     parser.add_argument("-o", "--out", required=True, help="output folder: summary.json, CSVs, grids/")
@@ -24,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-entries", type=int, default=10, help="built-in index: entries per scene")
     parser.add_argument("--step", type=int, default=None,
                         help="built-in index: first-view step between entries (default: spread over the scene)")
-    parser.add_argument("--size", type=size_type, default=(256, 256), metavar="WxH", help="evaluation size")
+    parser.add_argument("--size", type=size_type(), default=(256, 256), metavar="WxH", help="evaluation size")
     parser.add_argument("--K", type=int, default=None, help="candidate points per ray (default: the preset's)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--no-normalize", action="store_true", help="skip LagerNVS normalization (ablation)")
@@ -44,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         format_table,
         load_index,
         photo_set_index,
+        spread_index,
         summarize,
         write_outputs,
     )
@@ -74,9 +76,8 @@ def run(args: argparse.Namespace) -> int:
             if args.index:
                 index = load_index(args.index, scene)
             else:
-                n_entries = max(1, len(scene.views) - args.gap)
-                step = args.step or max(1, n_entries // max(1, args.max_entries))
-                index = photo_set_index(scene, gap=args.gap, step=step, max_entries=args.max_entries)
+                index = (photo_set_index(scene, gap=args.gap, step=args.step, max_entries=args.max_entries)
+                         if args.step else spread_index(scene, args.gap, args.max_entries))
             rows += evaluate_scene(model, scene, index, cfg, path.name, out_dir=staging, lpips=lpips,
                                    device=args.device)
     summary = summarize(rows)

@@ -23,7 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipelines.render.flythrough import check_outputs, encode_input, new_stages, save_points
+    from pipelines.render.inputs import encode_input, save_points
+    from pipelines.render.outputs import check_outputs
+    from pipelines.render.report import new_stages
     from pointweave.ply import PlyError, sidecar_paths
 
     out = Path(args.output)

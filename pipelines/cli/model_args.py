@@ -10,25 +10,11 @@ import threading
 import warnings
 from collections.abc import Iterator
 
+from pipelines.sizes import size_type
 
-def size_type(text: str) -> tuple[int, int]:
-    """argparse type for ``WxH`` → ``(H, W)``."""
-    from pipelines.render.flythrough import FlythroughError, parse_size
-
-    try:
-        return parse_size(text)
-    except FlythroughError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
-def encode_size_type(text: str) -> tuple[int, int]:
-    """argparse type for ``--encode-size``: ``WxH`` with both sides multiples of 8 (the stride-4 grid
-    and the backbone's 2x2 windows at 1/4 resolution) and at least 32."""
-    height, width = size_type(text)
-    if height % 8 or width % 8 or min(height, width) < 16:
-        raise argparse.ArgumentTypeError(f"encode size {text!r} must have both sides multiples of 8 and at least 16 "
-                                         f"(e.g. {max(16, width // 8 * 8)}x{max(16, height // 8 * 8)})")
-    return height, width
+# ``--encode-size``: both sides multiples of 8 (the stride-4 grid and the backbone's 2x2 windows at
+# 1/4 resolution) and at least 16
+encode_size_type = size_type(minimum=16, multiple=8)
 
 
 def _fmt(value: float) -> str:
@@ -127,7 +113,7 @@ def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 
                        help=f"frames (default {default_frames})")
     group.add_argument("--fps", type=number_in(float, 0, 240, low_open=True), default=None,
                        help="frames per second (default: a camera_path.json's own, else 30)")
-    group.add_argument("--size", type=size_type, default=None, metavar="WxH",
+    group.add_argument("--size", type=size_type(), default=None, metavar="WxH",
                        help="video size (default: the encode size)")
     group.add_argument("--K", type=number_in(int, 1, 512), default=None,
                        help="candidate points per ray, 1-512 (default: the preset's, 20; more than the scene's "
@@ -146,8 +132,8 @@ def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 
 
 
 def config_from_args(args: argparse.Namespace):
-    """A :class:`pipelines.render.flythrough.FlythroughConfig` from whatever of these flags ``args`` has."""
-    from pipelines.render.flythrough import FlythroughConfig
+    """A :class:`pipelines.render.config.FlythroughConfig` from whatever of these flags ``args`` has."""
+    from pipelines.render.config import FlythroughConfig
 
     names = {
         "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",

@@ -20,15 +20,8 @@ import torch.distributed as dist
 HELP = "Train a PointWeave preset (procedural data, a sample pool, or Scene folders); resumable, DDP-ready."
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 64x64, got {text!r}") from None
-    return h, w
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.sizes import size_type
     from pipelines.training.train import TrainConfig
 
     d = TrainConfig()
@@ -36,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", default=d.out_dir, help="run folder: checkpoints, logs, validation PNGs")
     parser.add_argument("--steps", type=int, default=d.steps, help="total optimizer steps")
     parser.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch (split over ranks)")
-    parser.add_argument("--size", type=_size, default=d.image_size, help="training image size WxH")
+    parser.add_argument("--size", type=size_type(), default=d.image_size, help="training image size WxH")
     parser.add_argument("--context", type=int, default=d.num_context, help="context views per sample")
     parser.add_argument("--targets", type=int, default=d.num_targets, help="target views per sample")
     parser.add_argument("--lr-renderer", type=float, default=d.lr_renderer)

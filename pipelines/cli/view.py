@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipelines.render.flythrough import FlythroughError
+    from pipelines.render.config import FlythroughError
     from pipelines.viewer.app import ViewerApp, ViewerOptions, serve_notice
     from pipelines.viewer.source import load_source
 

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipelines.evaluation.evaluate import photo_set_index
+from pipelines.evaluation.evaluate import spread_index
 from pipelines.evaluation.metrics import psnr, ssim
 from pointweave.errors import PointWeaveError
 from pointweave.model.budget import apply_budget, budget_setting, take_points
@@ -60,7 +60,7 @@ from pointweave.views import prepare_views
 
 __all__ = ["BenchConfig", "QUICK", "PeakMemory", "run_bench", "summarize_settings", "pareto_front",
            "pick_within_budget", "format_table", "format_pick", "write_pareto_png", "write_growth_png",
-           "UNTRAINED_BUDGETS", "CLOCKS"]
+           "UNTRAINED_BUDGETS", "CLOCKS", "bench_entries", "full_point_set", "timed_call"]
 
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 #: budgets whose point count does not depend on the predicted depth (the only ones timed untrained;
@@ -196,7 +196,8 @@ def _stage_clock(clock: str) -> Iterator[None]:
         pw.STAGE_CLOCK = previous
 
 
-def _timed(fn: Callable[[], Any], clock: Callable[[], float], device: torch.device) -> tuple[Any, float]:
+def timed_call(fn: Callable[[], Any], clock: Callable[[], float], device: torch.device) -> tuple[Any, float]:
+    """``(fn(), seconds)`` by ``clock``, with the device synchronized before and after."""
     _sync(device)
     t0 = clock()
     out = fn()
@@ -207,13 +208,13 @@ def _timed(fn: Callable[[], Any], clock: Callable[[], float], device: torch.devi
 def _median_time(fn: Callable[[], Any], repeats: int, clock, device) -> tuple[Any, float]:
     out, times = None, []
     for _ in range(repeats):
-        out, dt = _timed(fn, clock, device)
+        out, dt = timed_call(fn, clock, device)
         times.append(dt)
     return out, statistics.median(times)
 
 
 @contextlib.contextmanager
-def _full_point_set(model) -> Iterator[None]:
+def full_point_set(model) -> Iterator[None]:
     """Encode without the model's own budget, so every budget starts from the same full set."""
     previous = model.cfg.point_budget
     model.cfg.point_budget = budget_setting("stride4")
@@ -223,11 +224,9 @@ def _full_point_set(model) -> Iterator[None]:
         model.cfg.point_budget = previous
 
 
-def _entries(scene: Scene, gap: int, triplets: int) -> list[tuple[str, dict[str, list[int]]]]:
+def bench_entries(scene: Scene, gap: int, triplets: int) -> list[tuple[str, dict[str, list[int]]]]:
     """``triplets`` neighbour triplets spread over the scene (as ``pointweave eval`` spreads them)."""
-    n_entries = max(1, len(scene.views) - gap)
-    step = max(1, n_entries // triplets)
-    return list(photo_set_index(scene, gap=gap, step=step, max_entries=triplets).items())
+    return list(spread_index(scene, gap, triplets).items())
 
 
 def _linear_fit(xs: list[float], ys: list[float]) -> dict[str, float | None]:
@@ -274,7 +273,7 @@ def _bench_triplet(model, trained: bool, scene: Scene, scene_name: str, key: str
     ctx, tgt = ctx.to(device), tgt.to(device)
     gt = tgt.images[0]  # (T, 3, H, W)
     T = gt.shape[0]
-    with _full_point_set(model):
+    with full_point_set(model):
         if timed and (size, 0) not in warmed:  # warm-up encode per size
             model.encode(ctx)
             warmed.add((size, 0))
@@ -282,18 +281,18 @@ def _bench_triplet(model, trained: bool, scene: Scene, scene_name: str, key: str
     rows = []
     for name in budgets:
         budget = budget_setting(name)
-        points, budget_s = _timed(lambda b=budget: apply_budget(full, b, stride=model.cfg.stride), clock, device)
+        points, budget_s = timed_call(lambda b=budget: apply_budget(full, b, stride=model.cfg.stride), clock, device)
         for K in cfg.Ks:
             if timed and (size, K) not in warmed:  # warm-up render per (size, K): allocator, kernel choice
                 model.render(points, tgt.cameras, K=K)
                 warmed.add((size, K))
             stages: dict[str, float] = {}
             with PeakMemory(device) as mem:
-                out, first = _timed(lambda k=K, p=points, st=stages: model.render(p, tgt.cameras, K=k, timings=st),
+                out, first = timed_call(lambda k=K, p=points, st=stages: model.render(p, tgt.cameras, K=k, timings=st),
                                     clock, device)
             times = [first]
             for _ in range(repeats - 1):
-                times.append(_timed(lambda k=K, p=points: model.render(p, tgt.cameras, K=k), clock, device)[1])
+                times.append(timed_call(lambda k=K, p=points: model.render(p, tgt.cameras, K=k), clock, device)[1])
             image = out.image[0].clamp(0, 1).float()
             row: dict[str, Any] = {
                 "scene": scene_name, "entry": key, "preset": model.cfg.name, "size": size, "budget": name, "K": K,
@@ -316,11 +315,11 @@ def _growth(model, scene: Scene, cfg: BenchConfig, bar) -> dict[str, Any]:
     """Render time vs M and vs pixels, encode time vs context views (one scene, one preset)."""
     device = torch.device(cfg.device)
     clock = CLOCKS[cfg.clock]
-    key, entry = _entries(scene, cfg.gap, 1)[0]
+    key, entry = bench_entries(scene, cfg.gap, 1)[0]
     S, K = cfg.growth_size, cfg.growth_K
     ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"][:1], size=(S, S))
     ctx, tgt = ctx.to(device), tgt.to(device)
-    with _full_point_set(model):
+    with full_point_set(model):
         full = model.encode(ctx)
     model.render(full, tgt.cameras, K=K)  # warm-up
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -353,7 +352,7 @@ def _growth(model, scene: Scene, cfg: BenchConfig, bar) -> dict[str, Any]:
             continue  # the scene has fewer views
         c, _, _ = prepare_views(scene, views, None, size=(S, S))
         c = c.to(device)
-        with _full_point_set(model):
+        with full_point_set(model):
             model.encode(c)  # warm-up for this V
             pts, t = _median_time(lambda c=c: model.encode(c), cfg.repeats, clock, device)
         vs_views.append({"views": n, "points": int(pts.num_points), "encode_ms": 1e3 * t})
@@ -392,7 +391,7 @@ def run_bench(scenes: list[tuple[str, Scene]], cfg: BenchConfig) -> dict[str, An
     if not scenes:
         raise PointWeaveError("bench needs at least one scene")
     models = _load_models(cfg)
-    entries = {name: _entries(scene, cfg.gap, cfg.triplets) for name, scene in scenes}
+    entries = {name: bench_entries(scene, cfg.gap, cfg.triplets) for name, scene in scenes}
     plan = 0
     for _, info in models.values():
         budgets = _budgets_for(cfg, info.trained)

@@ -35,8 +35,8 @@ from pointweave.images import save_image
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
-__all__ = ["EvalConfig", "photo_set_index", "load_index", "evaluate_scene", "summarize", "write_outputs",
-           "METHODS"]
+__all__ = ["EvalConfig", "photo_set_index", "spread_index", "load_index", "evaluate_scene", "summarize",
+           "write_outputs", "error_map", "METHODS"]
 
 METHODS = ("model", "no_retrieval", "nearest", "splat")
 
@@ -49,6 +49,13 @@ class EvalConfig:
     methods: tuple[str, ...] = METHODS
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
+
+
+def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:
+    """``count`` entries of :func:`photo_set_index` spread evenly over the Scene (``pointweave eval``'s
+    built-in index, the bench's and the sweeps' triplets)."""
+    step = max(1, max(1, len(scene.views) - gap) // max(1, count))
+    return photo_set_index(scene, gap=gap, step=step, max_entries=count)
 
 
 def photo_set_index(scene: Scene, gap: int = 2, step: int = 1, max_entries: int | None = None,
@@ -110,7 +117,9 @@ def load_index(path: str | Path, scene: Scene) -> dict[str, dict[str, list[int]]
     return index
 
 
-def _error_map(render: np.ndarray, target: np.ndarray) -> np.ndarray:
+def error_map(render: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """A colour map ``(H, W, 3)`` of ``|render - target|`` (``(H, W, 3)`` in [0, 1]), scaled to its 99th
+    percentile: dark where the render is right, bright where it is wrong (the eval grids)."""
     err = np.abs(render - target).mean(-1)
     err = np.clip(err / max(1e-6, np.percentile(err, 99)), 0, 1)
     return np.stack([err, err ** 2, 1 - err], axis=-1) * err[..., None] ** 0.5  # dark = good, bright = bad
@@ -158,7 +167,7 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
                 for method in cfg.methods:
                     if method in renders:
                         r = renders[method][t].clamp(0, 1).permute(1, 2, 0).cpu().numpy()
-                        row += [r, _error_map(r, target_np)]
+                        row += [r, error_map(r, target_np)]
                 tiles.append(np.concatenate(row, axis=1))
             path = out_dir / "grids" / f"{scene_name}_{key}.png"
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -37,8 +37,8 @@ from pipelines.render.pose_math import centres_of, forwards_of
 from pipelines.render.support import capture_geometry
 from pointweave.normalize import MIN_RELATIVE_BASELINE
 
-__all__ = ["BEHIND_PENALTY", "ContextPlan", "FrameContext", "PointSetCache", "plan_context", "point_set_bytes",
-           "view_costs", "scene_depth"]
+__all__ = ["BEHIND_PENALTY", "ContextPlan", "FrameContext", "PointSetCache", "fixed_plan", "plan_context",
+           "point_set_bytes", "view_costs", "scene_depth"]
 
 BEHIND_PENALTY = 10.0
 DUPLICATE_SPACINGS = 0.05
@@ -127,6 +127,12 @@ def _order_for(members: list[int], costs: np.ndarray) -> list[int]:
     if len(by_cost) <= 2:
         return by_cost
     return [by_cost[0], *by_cost[2:], by_cost[1]]
+
+
+def fixed_plan(views: list[int], frames: int) -> ContextPlan:
+    """A plan that renders every frame from the one set ``views`` (in that order)."""
+    key = frozenset(views)
+    return ContextPlan([FrameContext([(key, 1.0)]) for _ in range(frames)], {key: list(views)}, len(views))
 
 
 def plan_context(path_w2c, capture_w2c, num_views: int, depth: float | None = None,

@@ -22,7 +22,7 @@ from pointweave.cameras import Cameras
 from pointweave.normalize import Similarity
 from pointweave.scene import Scene
 
-__all__ = ["ContextRenderer", "clamp_k", "fixed_plan"]
+__all__ = ["ContextRenderer", "clamp_k"]
 
 
 def clamp_k(knn_k: int | None, num_points: int, warned: set | None = None) -> int | None:
@@ -36,12 +36,6 @@ def clamp_k(knn_k: int | None, num_points: int, warned: set | None = None) -> in
         if warned is not None:
             warned.add(knn_k)
     return max(1, num_points)
-
-
-def fixed_plan(views: list[int], frames: int) -> ContextPlan:
-    """A plan that renders every frame from the one set ``views`` (in that order)."""
-    key = frozenset(views)
-    return ContextPlan([FrameContext([(key, 1.0)]) for _ in range(frames)], {key: list(views)}, len(views))
 
 
 class ContextRenderer:

@@ -22,7 +22,8 @@ from torch import Tensor
 from pointweave.atomic import atomic_file
 from pointweave.images import save_image
 
-__all__ = ["VideoWriter", "read_video_info", "contact_sheet", "save_contact_sheet", "to_uint8_hwc"]
+__all__ = ["VideoWriter", "read_video_info", "contact_sheet", "nearest_photo_sheet", "save_contact_sheet",
+           "to_uint8_hwc"]
 
 
 class _Abort(BaseException):
@@ -168,3 +169,23 @@ def save_contact_sheet(path: str | os.PathLike, frames, cols: int, overwrite: bo
     with atomic_file(path, overwrite=overwrite) as tmp:
         save_image(tmp, contact_sheet(frames, cols, **kwargs))
     return path
+
+
+def nearest_photo_sheet(path: Path, scene, kept: list[np.ndarray], indices: list[int],
+                        nearest: np.ndarray, size: tuple[int, int]) -> Path:
+    """Contact sheet of frames, each above the capture photo nearest to its camera (same size), so
+    a reader sees at once whether the video looks like its photos.
+
+    ``scene`` is the :class:`pointweave.scene.Scene` the frames were rendered from, ``kept`` the
+    frames ``(H, W, 3)`` uint8 at the video indices ``indices``, ``nearest`` the nearest photo of
+    every video frame."""
+    from pointweave.views import fit_image
+
+    cells = []
+    for frame, f in zip(kept, indices, strict=True):
+        view = scene.views[int(nearest[f])]
+        photo, _ = fit_image(scene.load_image(int(nearest[f])), view.K, *size)
+        photo8 = (np.clip(photo, 0, 1) * 255 + 0.5).astype(np.uint8)
+        gap = np.full((2, size[1], 3), 255, np.uint8)
+        cells.append(np.concatenate([frame[: size[0], : size[1]], gap, photo8], axis=0))
+    return save_contact_sheet(path, cells, cols=min(4, len(cells)), overwrite=True)

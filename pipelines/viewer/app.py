@@ -514,7 +514,7 @@ class ViewerApp:
             client.camera.fov = fov
 
     def _video_size(self) -> None:
-        from pipelines.render.flythrough import parse_size
+        from pipelines.sizes import parse_size
 
         self.path.size = parse_size(self.g_size.value)
         self._draw_path()

@@ -47,7 +47,7 @@ class ViewerSource:
         cache: the encode cache shared by every live render.
         preset_points: the covering set already encoded (put in the cache).
         fixed_points: a PLY's ``(PointSet, Similarity)``.
-        cfg: the :class:`~pipelines.render.flythrough.FlythroughConfig` it was loaded with.
+        cfg: the :class:`~pipelines.render.config.FlythroughConfig` it was loaded with.
     """
 
     kind: str
@@ -85,7 +85,9 @@ def load_source(source: str | os.PathLike, cfg, scene_dir: Path) -> ViewerSource
 
 
 def _load_scene(path: Path, cfg, scene_dir: Path) -> ViewerSource:
-    from pipelines.render.flythrough import encode_input, new_stages, resolve_device, scene_cameras
+    from pipelines.render.inputs import encode_input, resolve_device
+    from pipelines.render.path_cameras import scene_cameras
+    from pipelines.render.report import new_stages
 
     enc = encode_input(path, cfg, scene_dir, new_stages(), encode=True)
     scene = enc.scene
@@ -111,7 +113,7 @@ def _load_scene(path: Path, cfg, scene_dir: Path) -> ViewerSource:
 
 
 def _load_ply(path: Path, cfg) -> ViewerSource:
-    from pipelines.render.flythrough import model_for_points, resolve_device
+    from pipelines.render.inputs import model_for_points, resolve_device
     from pointweave.ply import load_ply
 
     points, info = load_ply(path, device=resolve_device(cfg.device))
