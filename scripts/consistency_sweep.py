@@ -22,21 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``256`` (square) or ``WxH`` -> ``(H, W)``."""
-    try:
-        if "x" in text.lower():
-            w, h = (int(v) for v in text.lower().split("x"))
-        else:
-            w = h = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be N or WxH, got {text!r}") from None
-    if w < 16 or h < 16 or w % 4 or h % 4:
-        raise argparse.ArgumentTypeError(f"size must be at least 16 and a multiple of 4, got {text!r}")
-    return h, w
+from pipelines.sizes import size_type
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -50,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sets", nargs="+", required=True, help="Scene folders or dataset folders")
     parser.add_argument("-o", "--out", required=True, help="output folder")
-    parser.add_argument("--size", type=_size, default=(256, 256), help="N or WxH (default 256)")
+    parser.add_argument("--size", type=size_type(square=True, minimum=16, multiple=4), default=(256, 256),
+                        help="N or WxH (default 256)")
     parser.add_argument("--triplets", type=int, default=3, help="triplets (entries) per set (default 3)")
     parser.add_argument("--gap", type=int, default=2, help="context views i and i+gap, targets between (default 2)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
@@ -71,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from pipelines.cli.scenes import scene_for
-    from pipelines.evaluation.evaluate import photo_set_index
+    from pipelines.evaluation.evaluate import spread_index
     from pipelines.evaluation.sweeps import (
         SweepConfig,
         format_sweep_table,
@@ -95,9 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     for raw in args.sets:
         path = Path(raw)
         scene = scene_for(path, out.parent / ".pointweave_scenes")
-        n_entries = max(1, len(scene.views) - args.gap)
-        step = max(1, n_entries // max(1, args.triplets))
-        sets.append((path.name, scene, photo_set_index(scene, gap=args.gap, step=step, max_entries=args.triplets)))
+        sets.append((path.name, scene, spread_index(scene, args.gap, args.triplets)))
     t0 = time.perf_counter()
     with torch.inference_mode():
         rows = sweep_sets(model, sets, cfg, device=args.device, example_dir=out / "examples")

@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from pipelines.evaluation.baselines import forward_splat, nearest_view
 from pipelines.evaluation.metrics import psnr
+from pipelines.sizes import size_type
 from pipelines.training.data import ProceduralDataset, collate
 from pointweave.pretrained import load_model
 from synth.scenes import ProceduralConfig
@@ -28,7 +29,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--untrained", action="store_true")
-    parser.add_argument("--size", default="64x64", help="WxH")
+    parser.add_argument("--size", type=size_type(), default=(64, 64), metavar="WxH")
     parser.add_argument("--num", type=int, default=50)
     parser.add_argument("--K", type=int, default=None)
     parser.add_argument("--point-budget", default=None,
@@ -39,7 +40,7 @@ def main() -> None:
                              "(noise, blur, JPEG and vignetting kept)")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    h, w = args.size
     model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained,
                              point_budget=args.point_budget)
     cfg = ProceduralConfig(size=(h, w), num_context=2, num_target=1)
