@@ -30,7 +30,7 @@ from pathlib import Path
 __all__ = ["load", "cache_dir", "parallel_ranges", "DISABLE_ENV"]
 
 DISABLE_ENV = "POINTWEAVE_NO_KERNELS"  # set to 1 to force the PyTorch paths (tests of the fallback)
-_FLAGS = ["-O3", "-shared", "-fPIC", "-std=c11", "-ffp-contract=off", "-fno-math-errno"]
+_FLAGS = ["-O3", "-shared", "-fPIC", "-std=gnu11", "-fno-math-errno"]
 _lock = threading.Lock()
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _warned: set[str] = set()
@@ -71,8 +71,11 @@ def _warn_once(name: str, why: str) -> None:
                       stacklevel=3)
 
 
-def load(name: str, source: str, signatures: dict[str, tuple]) -> ctypes.CDLL | None:
-    """The compiled library of ``source`` with ctypes ``signatures`` {function: (restype, argtypes)}, or None."""
+def load(name: str, source: str, signatures: dict[str, tuple], flags: tuple[str, ...] = ()) -> ctypes.CDLL | None:
+    """The compiled library of ``source`` with ctypes ``signatures`` {function: (restype, argtypes)}, or None.
+
+    ``flags``: extra compiler flags (e.g. ``-ffp-contract=off`` where the rounding must match numpy's).
+    """
     if os.environ.get(DISABLE_ENV, "") not in ("", "0"):
         return None
     with _lock:
@@ -80,7 +83,7 @@ def load(name: str, source: str, signatures: dict[str, tuple]) -> ctypes.CDLL | 
             return _loaded[name]
         lib = None
         try:
-            lib = _build(name, source)
+            lib = _build(name, source, list(flags))
             for fn, (restype, argtypes) in signatures.items():
                 f = getattr(lib, fn)
                 f.restype, f.argtypes = restype, argtypes
@@ -91,13 +94,14 @@ def load(name: str, source: str, signatures: dict[str, tuple]) -> ctypes.CDLL | 
         return lib
 
 
-def _build(name: str, source: str) -> ctypes.CDLL:
+def _build(name: str, source: str, flags: list[str]) -> ctypes.CDLL:
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler (gcc/cc/clang) on PATH")
     arch = _arch_flags(cc)
     version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
-    key = hashlib.sha256("\0".join([source, version, " ".join(_FLAGS + arch), _cpu_flags()]).encode()).hexdigest()[:16]
+    cmd_flags = _FLAGS + flags + arch
+    key = hashlib.sha256("\0".join([source, version, " ".join(cmd_flags), _cpu_flags()]).encode()).hexdigest()[:16]
     out = cache_dir() / f"{name}-{key}.so"
     if not out.is_file():
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -105,7 +109,7 @@ def _build(name: str, source: str) -> ctypes.CDLL:
             src = Path(tmp) / f"{name}.c"
             src.write_text(source)
             lib = Path(tmp) / f"{name}.so"
-            proc = subprocess.run([cc, *_FLAGS, *arch, str(src), "-o", str(lib), "-lm"], capture_output=True,
+            proc = subprocess.run([cc, *cmd_flags, str(src), "-o", str(lib), "-lm"], capture_output=True,
                                   text=True, timeout=300)
             if proc.returncode:
                 raise RuntimeError(f"{cc} failed: {(proc.stderr or proc.stdout).strip()[-400:]}")

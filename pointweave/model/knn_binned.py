@@ -95,7 +95,8 @@ _SIGS = {"knn_binned": (None, [_P, ctypes.c_int64, ctypes.c_int64, ctypes.c_int,
 
 
 def _lib():
-    return kernels.load("knn_binned", _SOURCE, _SIGS)
+    # no fused multiply-add: (du² + dv²) must round exactly as numpy's brute force does
+    return kernels.load("knn_binned", _SOURCE, _SIGS, flags=("-ffp-contract=off",))
 
 
 def available() -> bool:
