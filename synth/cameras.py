@@ -17,7 +17,14 @@ WORLD_UP = np.array([0.0, 1.0, 0.0])
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, roll_deg: float = 0.0, up: np.ndarray = WORLD_UP) -> np.ndarray:
-    """OpenCV ``w2c`` ``(4, 4)`` of a camera at ``eye`` looking at ``target``, rolled about its axis."""
+    """OpenCV ``w2c`` ``(4, 4)`` of a camera at ``eye`` looking at ``target``, rolled about its axis.
+
+    The same right = forward x up construction as :func:`pipelines.render.trajectories.look_at_w2c`
+    (batched, for paths) and :func:`pointweave.model.synthetic.look_at_w2c` (torch, for model
+    tests), kept as its own copy on purpose: one shared function would compute the norms and the
+    matrix-vector product the batched way, which differs in the last bit for about one vector in ten,
+    and every generated sample (training data, ``scripts/eval_procedural.py``) must stay byte-identical.
+    """
     forward = target - eye
     forward = forward / np.linalg.norm(forward)
     right = np.cross(forward, up)

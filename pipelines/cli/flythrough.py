@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from pipelines.cli.model_args import (
     add_context_arguments,
@@ -13,6 +12,7 @@ from pipelines.cli.model_args import (
     cli_warnings,
     config_from_args,
     number_in,
+    print_video_summary,
 )
 
 HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a Scene."
@@ -40,9 +40,6 @@ def run(args: argparse.Namespace) -> int:
 
     with cli_warnings("flythrough"):
         summary = run_flythrough(args.input, args.output, config_from_args(args))
-    if args.json:
-        print(json.dumps(summary, indent=1, default=str))
-    else:
-        print(f"wrote {summary['outputs']['video']} ({summary['frames']} frames, {summary['video_size'][1]}x"
-              f"{summary['video_size'][0]}, {summary['render_ms_per_frame']:.0f} ms/frame render)")
+    height, width = summary["video_size"]
+    print_video_summary(args, summary, f"{summary['frames']} frames, {width}x{height}")
     return 0

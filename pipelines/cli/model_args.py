@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import signal
 import sys
 import threading
@@ -149,6 +150,15 @@ def config_from_args(args: argparse.Namespace):
     if getattr(args, "ply", None):
         kwargs["ply"] = args.ply
     return FlythroughConfig(**kwargs)
+
+
+def print_video_summary(args: argparse.Namespace, summary: dict, what: str) -> None:
+    """``--json``: the whole summary on stdout; else one line: the video written, ``what`` it holds
+    and the render speed."""
+    if args.json:
+        print(json.dumps(summary, indent=1, default=str))
+    else:
+        print(f"wrote {summary['outputs']['video']} ({what}, {summary['render_ms_per_frame']:.0f} ms/frame render)")
 
 
 def _interrupt(signum, frame):

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from pipelines.cli.model_args import add_model_arguments, add_render_arguments, cli_warnings, config_from_args
+from pipelines.cli.model_args import (
+    add_model_arguments,
+    add_render_arguments,
+    cli_warnings,
+    config_from_args,
+    print_video_summary,
+)
 
 HELP = "Render a video from a PLY written by `pointweave export-ply` (no re-encoding)."
 
@@ -28,9 +33,5 @@ def run(args: argparse.Namespace) -> int:
 
     with cli_warnings("render"):
         summary = run_render(args.points, args.output, config_from_args(args), scene_path=args.scene)
-    if args.json:
-        print(json.dumps(summary, indent=1, default=str))
-    else:
-        print(f"wrote {summary['outputs']['video']} ({summary['frames']} frames from {summary['points']} points, "
-              f"{summary['render_ms_per_frame']:.0f} ms/frame render)")
+    print_video_summary(args, summary, f"{summary['frames']} frames from {summary['points']} points")
     return 0
