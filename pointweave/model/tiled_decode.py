@@ -1,0 +1,174 @@
+"""Inference paths of the NAFNet decoder: channels-last with fused layer norms, whole-frame or in tiles.
+
+:meth:`NAFDecoder.forward <.decoder.NAFDecoder.forward>` stays the reference (and the training path);
+these compute the same function (tested ≤ 1e-5) faster and, tiled, in bounded memory:
+
+* :func:`decode_fast`: the whole frame at once in channels-last memory, LayerNorm2d as one
+  ``F.layer_norm`` over the channel axis (instead of six elementwise passes) and the residual
+  scalings β, γ as ``addcmul``. Measured at 256², 1 thread, shipped cpu weights: 0.33 → 0.28 s
+  from channels-last alone; see ``scripts/bench_speed.py`` for the whole.
+* :func:`decode_tiled`: every level processed tile by tile with a one-pixel halo where a 3×3
+  convolution needs it (zero where the halo falls outside the frame, as the whole-frame
+  convolution's padding); the down/up-sampling convolutions are tile-local. The simplified
+  channel attention (SCA) of each NAFBlock pools the whole frame: a first pass over the tiles
+  computes the gated features (kept in the block's output buffer, which has their width) and
+  accumulates their pool (float64 sums), a second pass applies it and finishes the block. Only
+  the block's input and output exist at full size, so a 1920×1080 frame fits where the
+  whole-frame decoder needed ~2.5 GB for its intermediates.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .decoder import NAFBlock, NAFDecoder
+
+__all__ = ["decode_fast", "decode_tiled", "tiles"]
+
+
+def _ln(norm, x: Tensor) -> Tensor:
+    """LayerNorm2d over channels as one fused kernel on the channels-last view."""
+    y = F.layer_norm(x.permute(0, 2, 3, 1), (x.shape[1],), norm.weight, norm.bias, norm.eps)
+    return y.permute(0, 3, 1, 2)
+
+
+def _gate(x: Tensor) -> Tensor:
+    a, b = x.chunk(2, dim=1)
+    return a * b
+
+
+def _ffn_tail(blk: NAFBlock, x: Tensor, g: Tensor) -> Tensor:
+    """After the gate and the SCA scaling ``g``: conv3, β residual, the FFN, γ residual."""
+    y = torch.addcmul(x, blk.conv3(g), blk.beta)
+    return torch.addcmul(y, blk.conv5(_gate(blk.conv4(_ln(blk.norm2, y)))), blk.gamma)
+
+
+def _block(blk: NAFBlock, x: Tensor) -> Tensor:
+    g = _gate(blk.conv2(blk.conv1(_ln(blk.norm1, x))))
+    g = g * blk.sca[1](g.mean((2, 3), keepdim=True))
+    return _ffn_tail(blk, x, g)
+
+
+def _cl(x: Tensor) -> Tensor:
+    return x.contiguous(memory_format=torch.channels_last)
+
+
+def _pad_to_multiple(dec: NAFDecoder, *maps: Tensor) -> list[Tensor]:
+    H, W = maps[0].shape[-2:]
+    ph, pw = (-H) % dec.multiple, (-W) % dec.multiple
+    return [F.pad(m, (0, pw, 0, ph), mode="replicate") if ph or pw else m for m in maps]
+
+
+@torch.no_grad()
+def decode_fast(dec: NAFDecoder, z: Tensor, w: Tensor) -> Tensor:
+    """``dec(z, w)`` for inference: z ``(N, C+5, H, W)``, w ``(N, 10, H, W)`` -> RGB ``(N, 3, H, W)``."""
+    H, W = z.shape[-2:]
+    z, w = _pad_to_multiple(dec, _cl(z), _cl(w))
+    x = dec.phi_z(z) + dec.phi_w(w)
+    skips = []
+    for enc, down in zip(dec.encoders, dec.downs, strict=True):
+        for blk in enc:
+            x = _block(blk, x)
+        skips.append(x)
+        x = down(x)
+    for blk in dec.middle:
+        x = _block(blk, x)
+    for up, de in zip(dec.ups, dec.decoders, strict=True):
+        x = up(x) + skips.pop()
+        for blk in de:
+            x = _block(blk, x)
+    return dec.ending(x)[..., :H, :W].contiguous()
+
+
+# ---------------------------------------------------------------------------------------------- tiles
+def tiles(h: int, w: int, size: int, align: int = 1) -> list[tuple[int, int, int, int]]:
+    """``(y0, y1, x0, x1)`` tiles of at most ``size`` pixels a side covering ``h × w``, corners on multiples of
+    ``align`` (so a tile maps onto whole tiles of the coarser levels)."""
+    step = max(align, size // align * align)
+    return [(y, min(h, y + step), x, min(w, x + step)) for y in range(0, h, step) for x in range(0, w, step)]
+
+
+def _halo(x: Tensor, t: tuple[int, int, int, int]) -> Tensor:
+    """``x`` over tile ``t`` grown by one pixel, zeros where that pixel is outside the frame."""
+    y0, y1, x0, x1 = t
+    h, w = x.shape[-2:]
+    ya, yb, xa, xb = max(y0 - 1, 0), min(y1 + 1, h), max(x0 - 1, 0), min(x1 + 1, w)
+    part = x[..., ya:yb, xa:xb]
+    return F.pad(part, (xa - (x0 - 1), (x1 + 1) - xb, ya - (y0 - 1), (y1 + 1) - yb))
+
+
+def _conv3_valid(conv, x: Tensor) -> Tensor:
+    """A padding-1 3×3 ``conv`` applied to an already padded (haloed) tile."""
+    return F.conv2d(x, conv.weight, conv.bias, stride=1, padding=0, groups=conv.groups)
+
+
+def _block_tiled(blk: NAFBlock, x: Tensor, size: int) -> Tensor:
+    h, w = x.shape[-2:]
+    ts = tiles(h, w, size)
+
+    def gated(t: tuple[int, int, int, int]) -> Tensor:
+        y0, y1, x0, x1 = t
+        ya, yb, xa, xb = max(y0 - 1, 0), min(y1 + 1, h), max(x0 - 1, 0), min(x1 + 1, w)
+        a = blk.conv1(_ln(blk.norm1, x[..., ya:yb, xa:xb]))
+        # conv2 pads conv1's *output* with zeros: the halo outside the frame is zero, not conv1 of anything
+        a = F.pad(a, (xa - (x0 - 1), (x1 + 1) - xb, ya - (y0 - 1), (y1 + 1) - yb))
+        return _gate(_conv3_valid(blk.conv2, a))
+
+    total = torch.zeros(x.shape[0], blk.conv3.in_channels, dtype=torch.float64)
+    # the gated features have the block's width, so they are parked in the output buffer between the passes
+    out = torch.empty_like(x)
+    for t in ts:  # pass 1: the gated features and the SCA's global average pool over the whole frame
+        y0, y1, x0, x1 = t
+        g = gated(t)
+        total += g.sum((2, 3), dtype=torch.float64)
+        out[..., y0:y1, x0:x1] = g
+    sca = blk.sca[1]((total / (h * w)).to(x.dtype)[..., None, None])
+    for t in ts:  # pass 2: the rest of the block, tile by tile (1×1 convolutions only: no halo)
+        y0, y1, x0, x1 = t
+        out[..., y0:y1, x0:x1] = _ffn_tail(blk, x[..., y0:y1, x0:x1], out[..., y0:y1, x0:x1] * sca)
+    return out
+
+
+@torch.no_grad()
+def decode_tiled(dec: NAFDecoder, z: Tensor, w: Tensor, tile: int = 128, cues: Tensor | None = None) -> Tensor:
+    """``dec(cat[z, cues], w)`` in tiles of ``tile`` pixels (at full resolution; coarser levels use the same
+    pixel count). ``cues`` (optional): the last input channels given apart, so the caller need not
+    concatenate a full-frame copy. Equal to the whole-frame decoder to float32 rounding."""
+    H, W = z.shape[-2:]
+    maps = _pad_to_multiple(dec, z, w, *([cues] if cues is not None else []))
+    z, w = maps[0], maps[1]
+    c = maps[2] if cues is not None else None
+    Hp, Wp = z.shape[-2:]
+    levels = len(dec.encoders)
+    align = 2 ** levels
+    x = torch.empty(z.shape[0], dec.phi_z.out_channels, Hp, Wp, dtype=torch.float32)
+    for t in tiles(Hp, Wp, tile, align):
+        y0, y1, x0, x1 = t
+        zt = _halo(z, t) if c is None else torch.cat([_halo(z, t), _halo(c, t)], dim=1)
+        x[..., y0:y1, x0:x1] = _conv3_valid(dec.phi_z, _cl(zt)) + _conv3_valid(dec.phi_w, _cl(_halo(w, t)))
+    del z, w, c, maps
+    skips = []
+    for enc, down in zip(dec.encoders, dec.downs, strict=True):
+        for blk in enc:
+            x = _block_tiled(blk, x, tile)
+        skips.append(x)
+        x = down(x)  # 2×2 stride 2: tile-local; the output is a quarter of the input's pixels, twice the channels
+    for blk in dec.middle:
+        x = _block_tiled(blk, x, tile)
+    for up, de in zip(dec.ups, dec.decoders, strict=True):
+        skip = skips.pop()
+        h, w_ = x.shape[-2:]
+        out = torch.empty_like(skip)
+        for y0, y1, x0, x1 in tiles(h, w_, max(1, tile // 2)):  # 1×1 conv + pixel shuffle: tile-local
+            out[..., 2 * y0:2 * y1, 2 * x0:2 * x1] = up(x[..., y0:y1, x0:x1]) + skip[..., 2 * y0:2 * y1, 2 * x0:2 * x1]
+        del skip
+        x = out
+        for blk in de:
+            x = _block_tiled(blk, x, tile)
+    rgb = torch.empty(x.shape[0], dec.ending.out_channels, Hp, Wp, dtype=torch.float32)
+    for t in tiles(Hp, Wp, tile):
+        y0, y1, x0, x1 = t
+        rgb[..., y0:y1, x0:x1] = _conv3_valid(dec.ending, _halo(x, t))
+    return rgb[..., :H, :W].contiguous()
