@@ -110,8 +110,8 @@ class PointBudget:
         if self.grid_step > 1:
             extras.append(f"grid step {self.grid_step}")
         if self.adaptive:
-            extras += [f"{what} detail {value:g}" for what, value in (("depth", self.detail_depth),
-                                                                      ("colour", self.detail_color)) if value is not None]
+            details = (("depth", self.detail_depth), ("colour", self.detail_color))
+            extras += [f"{what} detail {value:g}" for what, value in details if value is not None]
         return text + (f" ({', '.join(extras)})" if extras else "")
 
 
@@ -165,8 +165,8 @@ class RenderOptions:
         if self.knn_backend not in KNN_BACKENDS:
             raise PointWeaveError(f"unknown knn backend {self.knn_backend!r}; valid: {', '.join(KNN_BACKENDS)}")
         if self.point_budget is not None and not isinstance(self.point_budget, PointBudget):
-            raise PointWeaveError(f"render option point_budget must be a PointBudget or None, got "
-                                  f"{type(self.point_budget).__name__}")
+            raise PointWeaveError(f"render option point_budget must be a PointBudget or None, got {self.point_budget!r}"
+                                  " (for a name such as 'stride8' use pointweave.model.budget.parse_budget)")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -8,16 +8,19 @@ per process: an untrained model renders plumbing-correct but meaningless images.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
-from .checkpoint import dataclass_from_dict, load_checkpoint
+from .checkpoint import load_checkpoint
+from .config import ModelConfig, config_from_dict
 from .errors import CheckpointError, PointWeaveError
-from .presets import ModelConfig, get_preset
+from .options import RenderOptions
+from .presets import get_preset
 
 __all__ = ["load_model", "ModelInfo", "shipped_weights_path", "DEFAULT_PRESET", "WEIGHTS_DIR"]
 
@@ -35,12 +38,16 @@ class ModelInfo:
         checkpoint: the checkpoint file read, or None for random weights.
         trained: False for ``allow_untrained`` random weights.
         config: the model's :class:`ModelConfig`.
+        options: the :class:`RenderOptions` to encode and render with: the model's defaults, what an older
+            checkpoint's config carried (see :func:`pointweave.config.config_from_dict`), and the
+            ``point_budget`` / ``k_min`` given to :func:`load_model`. Pass them to ``encode``/``render``.
     """
 
     preset: str
     checkpoint: str | None
     trained: bool
     config: ModelConfig
+    options: RenderOptions = field(default_factory=RenderOptions)
 
     def to_dict(self) -> dict:
         return {"preset": self.preset, "checkpoint": self.checkpoint, "trained": self.trained}
@@ -73,8 +80,10 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
         allow_untrained: with no checkpoint given, build random weights (seeded with ``seed``, so
             runs are reproducible) instead of the shipped ones (``--untrained``); warns once.
         point_budget: inference option: a budget for :func:`~pointweave.model.budget.parse_budget`
-            (``--point-budget``) in place of the preset's default; None keeps it.
-        k_min: inference option: adaptive K per pixel (``--k-min``; 0 turns a preset's off); None keeps it.
+            (``--point-budget``) in place of the preset's default; None keeps it. Goes into
+            ``ModelInfo.options``, not into the model.
+        k_min: inference option: adaptive K per pixel (``--k-min``; 0: a fixed K); None keeps the default.
+            Goes into ``ModelInfo.options``.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -97,13 +106,13 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             torch.manual_seed(seed)
             model = PointWeave(cfg)
         _warn_untrained(name)
-        _set_inference_options(model, point_budget, k_min)
-        return model.to(device).eval(), ModelInfo(name, None, False, cfg)
+        options = _with_overrides(RenderOptions(), point_budget, k_min)
+        return model.to(device).eval(), ModelInfo(name, None, False, cfg, options)
 
     payload = load_checkpoint(checkpoint, expected_preset=preset, map_location="cpu")
     try:
-        cfg = dataclass_from_dict(ModelConfig, payload["model_config"])
-    except (TypeError, ValueError) as err:
+        cfg, stored = config_from_dict(payload["model_config"])
+    except (TypeError, ValueError, PointWeaveError) as err:
         raise CheckpointError(f"{checkpoint}: its model_config does not fit this PointWeave ({err}); retrain or "
                               "use a checkpoint from this version") from None
     model = PointWeave(cfg)
@@ -112,15 +121,16 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
     except RuntimeError as err:
         first = str(err).strip().splitlines()[0][:160]
         raise CheckpointError(f"{checkpoint}: weights do not fit preset {payload['preset']!r} ({first})") from None
-    _set_inference_options(model, point_budget, k_min)
-    return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg)
+    options = _with_overrides(stored, point_budget, k_min)
+    return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg, options)
 
 
-def _set_inference_options(model, point_budget: str | None, k_min: int | None) -> None:
+def _with_overrides(options: RenderOptions, point_budget: str | None, k_min: int | None) -> RenderOptions:
     """The render-time choices a command line may override; neither is a property of the weights."""
     if point_budget is not None:
         from .model.budget import parse_budget
 
-        model.cfg.point_budget = parse_budget(point_budget)  # raises naming the valid ones
+        options = dataclasses.replace(options, point_budget=parse_budget(point_budget))  # raises naming the valid ones
     if k_min is not None:
-        model.cfg.knn_k_min = k_min
+        options = dataclasses.replace(options, k_min=k_min)
+    return options

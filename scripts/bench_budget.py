@@ -31,11 +31,11 @@ from pathlib import Path
 import torch
 
 from pipelines.cli.scenes import scene_for
-from pipelines.evaluation.bench import CLOCKS, bench_entries, full_point_set, timed_call
+from pipelines.evaluation.bench import CLOCKS, FULL_POINT_SET, bench_entries, timed_call
 from pipelines.evaluation.metrics import psnr, ssim
 from pointweave.atomic import atomic_file
 from pointweave.model.budget import apply_budget, parse_budget
-from pointweave.presets import PointBudget
+from pointweave.options import PointBudget
 from pointweave.pretrained import load_model
 from pointweave.views import prepare_views
 
@@ -68,8 +68,7 @@ def measure(scene_path: Path, model, variants: list[tuple[str, tuple[PointBudget
     for e, (key, entry) in enumerate(bench_entries(scene, 2, args.triplets)):
         ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(args.size, args.size))
         gt = tgt.images[0]
-        with full_point_set(model):
-            full = model.encode(ctx)
+        full = model.encode(ctx, FULL_POINT_SET)
         if e == 0:
             model.render(full, tgt.cameras)  # warm-up
         for name, (budget, k, kmin) in [("full", (None, None, None)), *variants]:

@@ -46,6 +46,7 @@ def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: st
     from pipelines.render.config import FlythroughConfig
     from pipelines.render.frame_loop import choose_chunk, render_frames
     from pipelines.render.inputs import model_for_points
+    from pointweave.options import DEFAULT_CHUNK
     from pointweave.ply import load_ply
     from pointweave.views import fit_intrinsics
 
@@ -55,7 +56,7 @@ def peak_frame(ply: str, size: tuple[int, int], budget_mb: float, checkpoint: st
     K = torch.from_numpy(fit_intrinsics(points.cameras.K[0, 0].double().numpy(), points.cameras.height,
                                         points.cameras.width, H, W)).unsqueeze(0)
     w2c = points.cameras.w2c[0, :1].double()
-    chunk = choose_chunk(H, W, model.cfg.knn_k, budget_mb, model.cfg.render_chunk)
+    chunk = choose_chunk(H, W, model.cfg.knn_k, budget_mb, DEFAULT_CHUNK["cpu"])
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     tracemalloc.start()
     t0 = time.perf_counter()

@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         sweep_sets,
         write_sweep_outputs,
     )
+    from pointweave.options import RenderOptions
     from pointweave.pretrained import load_model
 
     axes = set(args.axes)
@@ -74,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                      anisotropy=args.anisotropy if "anisotropy" in axes else (),
                      world_scale=args.scale if axes & {"scale", "scale_unnormalized"} else (),
                      normalize=tuple(n for n, a in ((True, "scale"), (False, "scale_unnormalized")) if a in axes))
-    cfg = SweepConfig(size=args.size, methods=tuple(args.methods), K=args.K, examples=args.examples, grid=grid)
+    cfg = SweepConfig(size=args.size, methods=tuple(args.methods), options=RenderOptions(K=args.K),
+                      examples=args.examples, grid=grid)
     out = Path(args.out)
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed)
@@ -87,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     with torch.inference_mode():
         rows = sweep_sets(model, sets, cfg, device=args.device, example_dir=out / "examples")
     summary = summarize_sweep(rows)
-    meta = {"sets": [str(s) for s in args.sets], "size": list(cfg.size), "methods": list(cfg.methods), "K": cfg.K,
+    meta = {"sets": [str(s) for s in args.sets], "size": list(cfg.size), "methods": list(cfg.methods),
+            "K": cfg.options.K,
             "grid": grid.to_dict(), "entries": {name: index for name, _, index in sets},
             "model": info.to_dict(), "seconds": time.perf_counter() - t0,
             "definition": "pipelines/evaluation/sweeps.py module docstring (roll about the optical axis, focal scale "

@@ -43,6 +43,7 @@ def main() -> None:
     h, w = args.size
     model, info = load_model(checkpoint=args.checkpoint, allow_untrained=args.untrained,
                              point_budget=args.point_budget)
+    options = dataclasses.replace(info.options, K=args.K)  # the checkpoint's defaults, --point-budget, --K
     cfg = ProceduralConfig(size=(h, w), num_context=2, num_target=1)
     if args.photometric == "consistent":
         cfg.photometric = dataclasses.replace(cfg.photometric, exposure_sigma=0.0, white_balance_sigma=0.0)
@@ -51,8 +52,8 @@ def main() -> None:
     with torch.inference_mode():
         for seed in tqdm(range(args.num), desc="held-out scenes"):
             batch = collate([data[seed]])
-            points = model.encode(batch.context)
-            render = model.render(points, batch.target_cameras, K=args.K).image.clamp(0, 1)
+            points = model.encode(batch.context, options)
+            render = model.render(points, batch.target_cameras, options).image.clamp(0, 1)
             near = nearest_view(batch.context.cameras, batch.context.images, batch.target_cameras)[0]
             splat = forward_splat(batch.context.cameras, batch.context.images, points.depths,
                                   batch.target_cameras)[0]
@@ -62,7 +63,7 @@ def main() -> None:
                 scores[batch.regimes[0]][method].append(value)
                 scores["all"][method].append(value)
     result = {"checkpoint": info.checkpoint, "trained": info.trained, "size": [h, w], "num": args.num,
-              "point_budget": dataclasses.asdict(model.cfg.point_budget),
+              "point_budget": dataclasses.asdict(model.budget_for(options)),
               "photometric": args.photometric,
               "psnr": {regime: {m: float(np.mean(v)) for m, v in methods.items()}
                        for regime, methods in scores.items()},

@@ -14,6 +14,7 @@ from pointweave.model import PointWeave
 from pointweave.model.budget import apply_budget, budget_setting
 from pointweave.model.stages import k_levels as _k_levels
 from pointweave.model.synthetic import toy_views
+from pointweave.options import RenderOptions
 
 PER_PIXEL = ("depth", "mass", "entropy", "gap", "perp", "features")
 
@@ -93,18 +94,15 @@ def test_adaptive_k_arguments_are_checked(scene):
             assert torch.equal(model.render(points, tgt, K=5, k_min=k_min).image, ref.image)
 
 
-def test_the_presets_k_min_is_the_default_and_zero_turns_it_off(scene):
+def test_k_min_in_the_options_is_adaptive_k_and_zero_turns_it_off(scene):
     model, points, tgt = scene
     with torch.no_grad():
         fixed = model.render(points, tgt, K=12)
         explicit = model.render(points, tgt, K=12, k_min=4, k_radius=1.2)
-        model.cfg.knn_k_min = 4
-        try:
-            by_default = model.render(points, tgt, K=12, k_radius=1.2)
-            off = model.render(points, tgt, K=12, k_min=0)
-        finally:
-            model.cfg.knn_k_min = None
-    assert torch.equal(by_default.image, explicit.image) and torch.equal(off.image, fixed.image)
+        adaptive = RenderOptions(K=12, k_min=4, k_radius=1.2)
+        by_options = model.render(points, tgt, adaptive)
+        off = model.render(points, tgt, adaptive, k_min=0)  # the keyword overrides the options' field
+    assert torch.equal(by_options.image, explicit.image) and torch.equal(off.image, fixed.image)
     assert not torch.equal(explicit.count, fixed.count)
 
 

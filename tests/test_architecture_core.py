@@ -9,8 +9,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "pointweave"
 MAX_FUNCTION_LINES = 100
@@ -93,7 +91,6 @@ def test_the_import_walker_sees_relative_lazy_and_package_imports():
     assert _find_cycle({"a": {"b"}, "b": set()}) is None
 
 
-@pytest.mark.xfail(strict=True, reason="presets.describe_preset imports the model; it moves in the next step")
 def test_no_import_circle_inside_pointweave():
     cycle = _find_cycle(_import_graph())
     assert cycle is None, "import circle: " + " -> ".join(cycle or [])

@@ -4,7 +4,7 @@ budget, identity when off, renders of pruned sets, and properties on random scen
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, fields
 
 import pytest
 import torch
@@ -12,10 +12,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from pointweave.cameras import Cameras, project
+from pointweave.config import config_from_dict
 from pointweave.model import PointSet, PointWeave
 from pointweave.model.budget import apply_budget, budget_setting, keep_mask, take_points
 from pointweave.model.points import lift_points
-from pointweave.presets import ModelConfig, PointBudget, get_preset
+from pointweave.options import PointBudget, RenderOptions
+from pointweave.presets import POINT_BUDGETS, get_preset
 
 S = 4  # lifting stride
 H = W = 32  # 8 x 8 cells per view
@@ -58,8 +60,7 @@ def _target() -> Cameras:
 @pytest.fixture(scope="module")
 def model() -> PointWeave:
     torch.manual_seed(0)
-    cfg = replace(get_preset("cpu"), point_budget=PointBudget(mode="off"))
-    return PointWeave(cfg).eval()
+    return PointWeave(get_preset("cpu")).eval()  # renders given point sets: its encode budget plays no part
 
 
 # ----------------------------------------------------------------------------- the merge test, by hand
@@ -277,37 +278,41 @@ def test_encode_applies_the_budget_in_eval_mode_only():
     from pointweave.model.synthetic import toy_views
 
     torch.manual_seed(0)
-    cfg = replace(get_preset("cpu"), point_budget=budget_setting("stride8"))
-    net = PointWeave(cfg)
+    net = PointWeave(get_preset("cpu"))
+    stride8 = RenderOptions(point_budget=budget_setting("stride8"))
     ctx, _ = toy_views(height=32, width=32, targets=1, seed=0)
     with torch.no_grad():
         net.train()
-        assert net.encode(ctx).num_points == 2 * 8 * 8
+        assert net.encode(ctx, stride8).num_points == 2 * 8 * 8
         net.eval()
-        assert net.encode(ctx).num_points == 2 * 8 * 8 // 4
+        assert net.encode(ctx, stride8).num_points == 2 * 8 * 8 // 4
+        full = RenderOptions(point_budget=budget_setting("stride4"))
+        assert net.encode(ctx, full).num_points == 2 * 8 * 8
+        # no options: the preset's budget (cpu: the adaptive stride, between the two)
+        assert 2 * 8 * 8 // 4 <= net.encode(ctx).num_points <= 2 * 8 * 8
+        preset = RenderOptions(point_budget=POINT_BUDGETS["cpu"])
+        assert torch.equal(net.encode(ctx).positions, net.encode(ctx, preset).positions)
 
 
-def test_configs_without_the_field_get_their_presets_budget():
-    from pointweave.checkpoint import dataclass_from_dict
-    from pointweave.presets import POINT_BUDGETS
-
+def test_old_configs_keep_their_budget_as_a_render_option_and_configs_without_one_get_the_presets():
     for name in ("cpu", "paper"):
-        d = asdict(get_preset(name))
-        assert dataclass_from_dict(ModelConfig, d).point_budget == get_preset(name).point_budget
-        d.pop("point_budget")
-        assert dataclass_from_dict(ModelConfig, d).point_budget == POINT_BUDGETS[name]
-        assert ModelConfig.from_dict(d).point_budget == POINT_BUDGETS[name]
-    assert get_preset("paper").point_budget.is_identity  # the paper lifts every point
+        old = {**asdict(get_preset(name)), "knn_k_min": None, "render_chunk": 2048, "render_chunk_gpu": 65536}
+        cfg, options = config_from_dict(old)
+        assert cfg == get_preset(name) and options == RenderOptions()  # None: the preset's budget
+        with_budget = {**old, "point_budget": asdict(budget_setting("stride8"))}
+        assert config_from_dict(with_budget)[1].point_budget == budget_setting("stride8")
+    assert POINT_BUDGETS["paper"].is_identity  # the paper lifts every point
 
 
 def test_shipped_weights_load_with_the_cpu_default():
-    from pointweave.presets import POINT_BUDGETS
     from pointweave.pretrained import load_model, shipped_weights_path
 
     if not shipped_weights_path("cpu").is_file():
         pytest.skip("no shipped cpu weights")
     model, info = load_model("cpu")
-    assert info.trained and model.cfg.point_budget == POINT_BUDGETS["cpu"]
+    assert info.trained and model.budget_for(info.options) == POINT_BUDGETS["cpu"]
+    _, stride8 = load_model("cpu", point_budget="stride8")
+    assert stride8.options.point_budget == budget_setting("stride8") and model.cfg == stride8.config
 
 
 def test_a_pruned_set_saves_and_loads(tmp_path):

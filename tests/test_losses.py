@@ -107,7 +107,7 @@ def test_total_loss_has_finite_gradients(tmp_path, with_vgg):
 def test_context_depth_supervision_uses_the_point_set(as_pair):
     out, batch = fake_batch()
     ctx_pred = (torch.rand(2, 2, 32, 32) + 0.5).requires_grad_(True)
-    points = SimpleNamespace(depth=ctx_pred)
+    points = SimpleNamespace(depths=ctx_pred)  # a PointSet's per-view depth maps
     if as_pair:  # what the model's forward returns: (PointSet, RenderOutput)
         out = (points, out)
     else:

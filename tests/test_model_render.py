@@ -9,10 +9,10 @@ import torch
 
 from pointweave.cameras import Cameras
 from pointweave.errors import PointWeaveError
-from pointweave.model import PointSet, PointWeave
+from pointweave.model import PointSet, PointWeave, describe_preset
 from pointweave.model.backbone import neighbor_views
 from pointweave.model.synthetic import random_similarity, toy_views
-from pointweave.presets import describe_preset, get_preset
+from pointweave.presets import get_preset
 
 
 @pytest.fixture(scope="module")
@@ -160,7 +160,9 @@ def test_presets_and_info():
     with pytest.raises(PointWeaveError, match="cpu, paper"):
         get_preset("huge")
     cfg = get_preset("cpu")
-    assert get_preset("cpu") is not cfg  # a fresh copy each time
+    with pytest.raises(dataclasses.FrozenInstanceError):  # a preset cannot be changed by whoever holds it
+        cfg.knn_k = 5
+    assert get_preset("cpu").knn_k == 20
     assert type(cfg).from_dict(cfg.to_dict()) == cfg
 
 

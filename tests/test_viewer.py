@@ -441,6 +441,9 @@ class _FakeSource:
         point_budget = None
         device = "cpu"
 
+    class info:  # noqa: N801
+        options = None  # the model's default RenderOptions
+
     kind = "scene"
     names = ["a", "b"]
     scene = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -63,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "
               "reported as null", file=sys.stderr)
-    cfg = EvalConfig(size=tuple(args.size), K=args.K, methods=tuple(args.methods),
+    options = dataclasses.replace(info.options, K=args.K)  # the model's defaults, --point-budget, --k-min, --K
+    cfg = EvalConfig(size=tuple(args.size), options=options, methods=tuple(args.methods),
                      normalize=not args.no_normalize, grids=args.grids)
     rows = []
     t0 = time.perf_counter()
@@ -83,8 +85,8 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize(rows)
     from dataclasses import asdict
 
-    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": cfg.K or model.cfg.knn_k,
-            "k_min": model.cfg.knn_k_min, "point_budget": asdict(model.cfg.point_budget),
+    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
+            "k_min": options.k_min, "point_budget": asdict(model.budget_for(options)),
             "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
             "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
             "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"devices    {', '.join(devices)}")
     print(f"threads    {torch.get_num_threads()}")
     if args.preset is not None:
-        from pointweave.presets import describe_preset
+        from pointweave.model import describe_preset
 
         print(describe_preset(args.preset))
     return 0

@@ -108,7 +108,7 @@ def make_loss(cfg):
     def loss_fn(out, batch):
         points, render = out
         view = SimpleNamespace(image=render.image, depth=render.depth,
-                               points=SimpleNamespace(depth=points.depths))
+                               points=SimpleNamespace(depths=points.depths))
         return nvs(view, batch)
 
     return loss_fn

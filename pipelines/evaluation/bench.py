@@ -55,12 +55,13 @@ from pipelines.evaluation.evaluate import spread_index
 from pipelines.evaluation.metrics import psnr, ssim
 from pointweave.errors import PointWeaveError
 from pointweave.model.budget import apply_budget, budget_setting, take_points
+from pointweave.options import RenderOptions
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
 __all__ = ["BenchConfig", "QUICK", "PeakMemory", "run_bench", "summarize_settings", "pareto_front",
            "pick_within_budget", "format_table", "format_pick", "write_pareto_png", "write_growth_png",
-           "UNTRAINED_BUDGETS", "CLOCKS", "bench_entries", "full_point_set", "timed_call"]
+           "UNTRAINED_BUDGETS", "CLOCKS", "bench_entries", "FULL_POINT_SET", "timed_call"]
 
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 #: budgets whose point count does not depend on the predicted depth (the only ones timed untrained;
@@ -213,15 +214,8 @@ def _median_time(fn: Callable[[], Any], repeats: int, clock, device) -> tuple[An
     return out, statistics.median(times)
 
 
-@contextlib.contextmanager
-def full_point_set(model) -> Iterator[None]:
-    """Encode without the model's own budget, so every budget starts from the same full set."""
-    previous = model.cfg.point_budget
-    model.cfg.point_budget = budget_setting("stride4")
-    try:
-        yield
-    finally:
-        model.cfg.point_budget = previous
+#: Encode options without the model's own budget, so every budget starts from the same full set.
+FULL_POINT_SET = RenderOptions(point_budget=budget_setting("stride4"))
 
 
 def bench_entries(scene: Scene, gap: int, triplets: int) -> list[tuple[str, dict[str, list[int]]]]:
@@ -273,11 +267,10 @@ def _bench_triplet(model, trained: bool, scene: Scene, scene_name: str, key: str
     ctx, tgt = ctx.to(device), tgt.to(device)
     gt = tgt.images[0]  # (T, 3, H, W)
     T = gt.shape[0]
-    with full_point_set(model):
-        if timed and (size, 0) not in warmed:  # warm-up encode per size
-            model.encode(ctx)
-            warmed.add((size, 0))
-        full, encode_s = _median_time(lambda: model.encode(ctx), repeats, clock, device)
+    if timed and (size, 0) not in warmed:  # warm-up encode per size
+        model.encode(ctx, FULL_POINT_SET)
+        warmed.add((size, 0))
+    full, encode_s = _median_time(lambda: model.encode(ctx, FULL_POINT_SET), repeats, clock, device)
     rows = []
     for name in budgets:
         budget = budget_setting(name)
@@ -319,8 +312,7 @@ def _growth(model, scene: Scene, cfg: BenchConfig, bar) -> dict[str, Any]:
     S, K = cfg.growth_size, cfg.growth_K
     ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"][:1], size=(S, S))
     ctx, tgt = ctx.to(device), tgt.to(device)
-    with full_point_set(model):
-        full = model.encode(ctx)
+    full = model.encode(ctx, FULL_POINT_SET)
     model.render(full, tgt.cameras, K=K)  # warm-up
     gen = torch.Generator().manual_seed(cfg.seed)
     vs_points = []
@@ -352,9 +344,8 @@ def _growth(model, scene: Scene, cfg: BenchConfig, bar) -> dict[str, Any]:
             continue  # the scene has fewer views
         c, _, _ = prepare_views(scene, views, None, size=(S, S))
         c = c.to(device)
-        with full_point_set(model):
-            model.encode(c)  # warm-up for this V
-            pts, t = _median_time(lambda c=c: model.encode(c), cfg.repeats, clock, device)
+        model.encode(c, FULL_POINT_SET)  # warm-up for this V
+        pts, t = _median_time(lambda c=c: model.encode(c, FULL_POINT_SET), cfg.repeats, clock, device)
         vs_views.append({"views": n, "points": int(pts.num_points), "encode_ms": 1e3 * t})
         bar.update(1)
     return {

@@ -18,7 +18,7 @@ import csv
 import json
 import math
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ from pipelines.evaluation.metrics import psnr, ssim
 from pointweave.atomic import atomic_file
 from pointweave.errors import PointWeaveError
 from pointweave.images import save_image
+from pointweave.options import RenderOptions
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
@@ -44,8 +45,7 @@ METHODS = ("model", "no_retrieval", "nearest", "splat")
 @dataclass
 class EvalConfig:
     size: tuple[int, int] = (256, 256)
-    K: int | None = None               # attention candidates at render time (None: the preset's)
-    chunk: int | None = None           # pixels per render chunk (None: the model's default)
+    options: RenderOptions = field(default_factory=RenderOptions)  # how to encode and render (K, budget, ...)
     methods: tuple[str, ...] = METHODS
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
@@ -140,12 +140,11 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
         gt = tgt.images[0]  # (T, 3, H, W)
         renders: dict[str, torch.Tensor] = {}
         need_points = {"model", "no_retrieval", "splat"} & set(cfg.methods)
-        points = model.encode(ctx) if need_points else None
+        points = model.encode(ctx, cfg.options) if need_points else None
         if "model" in cfg.methods:
-            renders["model"] = model.render(points, tgt.cameras, K=cfg.K, chunk=cfg.chunk).image[0]
+            renders["model"] = model.render(points, tgt.cameras, cfg.options).image[0]
         if "no_retrieval" in cfg.methods:
-            renders["no_retrieval"] = model.render(points, tgt.cameras, K=cfg.K, chunk=cfg.chunk,
-                                                   retrieval=False).image[0]
+            renders["no_retrieval"] = model.render(points, tgt.cameras, replace(cfg.options, retrieval=False)).image[0]
         if "nearest" in cfg.methods:
             renders["nearest"] = nearest_view(ctx.cameras, ctx.images, tgt.cameras)[0][0]
         if "splat" in cfg.methods:

@@ -78,6 +78,7 @@ from pointweave.atomic import atomic_file
 from pointweave.cameras import Cameras
 from pointweave.images import save_image
 from pointweave.model import PointSet
+from pointweave.options import RenderOptions
 from pointweave.scene import Scene
 from pointweave.views import Views, prepare_views
 
@@ -158,8 +159,7 @@ class SweepConfig:
 
     size: tuple[int, int] = (256, 256)
     methods: tuple[str, ...] = METHODS
-    K: int | None = None           # attention candidates at render time (None: the preset's)
-    chunk: int | None = None       # pixels per render chunk (None: the model's default)
+    options: RenderOptions = field(default_factory=RenderOptions)  # how to encode and render (K, budget, ...)
     examples: int = 1              # entries per set whose renders are saved as example PNGs
     grid: SweepGrid = field(default_factory=SweepGrid)
 
@@ -287,11 +287,11 @@ def masked_scores(pred: Tensor, gt: Tensor, mask: Tensor) -> tuple[Tensor, Tenso
 
 
 def render_methods(model: nn.Module, points: PointSet | None, context: Views, cameras: Cameras,
-                   methods: Sequence[str], K: int | None = None, chunk: int | None = None) -> dict[str, Tensor]:
+                   methods: Sequence[str], options: RenderOptions | None = None) -> dict[str, Tensor]:
     """Renders ``{method: (T, 3, H, W)}`` of target ``cameras`` (batch ``(1, T)``), as in evaluate_scene."""
     out: dict[str, Tensor] = {}
     if "model" in methods:
-        out["model"] = model.render(points, cameras, K=K, chunk=chunk).image[0]
+        out["model"] = model.render(points, cameras, options).image[0]
     if "nearest" in methods:
         out["nearest"] = nearest_view(context.cameras, context.images, cameras)[0][0]
     if "splat" in methods:
@@ -324,7 +324,7 @@ def sweep_entry(model: nn.Module, scene: Scene, context: list[int], targets: lis
     need_points = {"model", "splat"} & set(methods)
     ctx, tgt, _ = prepare_views(scene, context, targets, size=cfg.size, normalize=True)
     ctx, tgt = ctx.to(device), tgt.to(device)
-    points = model.encode(ctx) if need_points else None
+    points = model.encode(ctx, cfg.options) if need_points else None
     gt = tgt.images[0]  # (T, 3, H, W)
     T, _, Hh, Ww = gt.shape
     rows: list[dict[str, Any]] = []
@@ -344,15 +344,15 @@ def sweep_entry(model: nn.Module, scene: Scene, context: list[int], targets: lis
         if setting.is_camera:
             cams, H = transform_cameras(tgt.cameras, setting)
             target_gt, mask = warp_to_camera(gt, H[0])
-            renders = render_methods(model, points, ctx, cams, methods, cfg.K, cfg.chunk)
+            renders = render_methods(model, points, ctx, cams, methods, cfg.options)
         else:
             ctx_s, tgt_s, _ = prepare_views(scale_scene(scene, setting.value), context, targets, size=cfg.size,
                                             normalize=setting.normalize)
             ctx_s, tgt_s = ctx_s.to(device), tgt_s.to(device)
-            points_s = model.encode(ctx_s) if need_points else None
+            points_s = model.encode(ctx_s, cfg.options) if need_points else None
             target_gt = tgt_s.images[0]
             mask = torch.ones(T, Hh, Ww, dtype=torch.bool, device=gt.device)
-            renders = render_methods(model, points_s, ctx_s, tgt_s.cameras, methods, cfg.K, cfg.chunk)
+            renders = render_methods(model, points_s, ctx_s, tgt_s.cameras, methods, cfg.options)
         score(setting, target_gt, mask, renders)
         if on_setting is not None:
             on_setting(setting)

@@ -20,6 +20,7 @@ from torch import Tensor
 from pipelines.render.context_choice import ContextPlan, FrameContext, PointSetCache
 from pointweave.cameras import Cameras
 from pointweave.normalize import Similarity
+from pointweave.options import RenderOptions
 from pointweave.scene import Scene
 
 __all__ = ["ContextRenderer", "clamp_k"]
@@ -48,7 +49,9 @@ class ContextRenderer:
         path_similarity: world → the frame the path cameras are given in.
         encode_size: ``(H, W)`` the context views are encoded at.
         cache: where encoded sets are kept.
-        knn_k, chunk: render options (``PointWeave.render``).
+        knn_k, chunk: K and chunk of the renders (override ``options``'; ``PointWeave.render``).
+        options: the :class:`~pointweave.options.RenderOptions` to encode and render with (None: the
+            model's defaults); :attr:`options` may be replaced later (the viewer's point budget).
         preset_points: ``{set key: (PointSet, Similarity)}`` already encoded (the fixed set of a
             run that also exports it), put in the cache first.
     """
@@ -56,12 +59,13 @@ class ContextRenderer:
     def __init__(self, model, scene: Scene, plan: ContextPlan, path_similarity: Similarity,
                  encode_size: tuple[int, int], cache: PointSetCache, knn_k: int | None = None,
                  chunk: int | None = None, device: str | torch.device = "cpu",
-                 preset_points: dict | None = None) -> None:
+                 preset_points: dict | None = None, options: RenderOptions | None = None) -> None:
         self.model, self.scene, self.plan = model, scene, plan
         self.path_similarity = path_similarity
         self.encode_size = encode_size
         self.cache = cache
         self.knn_k, self.chunk = knn_k, chunk
+        self.options = options
         self.device = torch.device(device)
         self.encode_s = 0.0
         self.model_timings: dict[str, float] = {}
@@ -77,7 +81,7 @@ class ContextRenderer:
             t0 = time.perf_counter()
             with torch.inference_mode():
                 ctx, _, sim = prepare_views(self.scene, self.plan.orders[key], size=self.encode_size)
-                points = self.model.encode(ctx.to(self.device))
+                points = self.model.encode(ctx.to(self.device), self.options)
             self.encode_s += time.perf_counter() - t0
             return points, sim
 
@@ -90,7 +94,8 @@ class ContextRenderer:
         cams = Cameras(K.to(self.device, torch.float32).view(1, 1, 3, 3),
                        w2c_set.to(self.device, torch.float32).view(1, 1, 4, 4), *size)
         with torch.inference_mode():
-            out = self.model.render(points, cams, K=clamp_k(self.knn_k, points.num_points, self._warned),
+            out = self.model.render(points, cams, self.options,
+                                    K=clamp_k(self.knn_k, points.num_points, self._warned),
                                     chunk=self.chunk, timings=self.model_timings)
         return out.image[0, 0].clamp(0.0, 1.0).float().cpu()
 

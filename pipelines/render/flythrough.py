@@ -51,6 +51,7 @@ from pipelines.render.support import CaptureGeometry, FrameSupport, capture_geom
 from pipelines.render.trajectories import save_cameras_json
 from pipelines.render.video import nearest_photo_sheet, save_contact_sheet
 from pointweave.normalize import Similarity
+from pointweave.options import RenderOptions
 from pointweave.scene import SCENE_FILE, Scene
 from pointweave.views import fit_intrinsics
 
@@ -107,7 +108,7 @@ def render_video(enc: Encoded, route: Route, cfg: FlythroughConfig, video: Path,
     cache = PointSetCache(cfg.memory_budget_mb * 2**20)
     preset = {frozenset(enc.context): (enc.points, enc.similarity)} if enc.points is not None else None
     renderer = ContextRenderer(enc.model, enc.scene, plan, enc.similarity, enc.encode_size, cache, knn_k=knn_k,
-                               chunk=chunk, device=device, preset_points=preset)
+                               chunk=chunk, device=device, preset_points=preset, options=enc.info.options)
     t0 = time.perf_counter()
     first, estimate = probe_estimate(renderer, plan, path.w2c, path.K, path.size, cfg.progress)
     probe_s = time.perf_counter() - t0
@@ -181,13 +182,15 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
 # ------------------------------------------------------------- `pointweave render`: from saved points
 
 def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor, out_size: tuple[int, int],
-                   video: Path, cfg: FlythroughConfig, stages: dict[str, float]) -> dict[str, Any]:
+                   video: Path, cfg: FlythroughConfig, stages: dict[str, float],
+                   options: RenderOptions | None = None) -> dict[str, Any]:
     """Render every camera from one PointSet into ``video``, then its contact sheet and cameras JSON
     (``pointweave render``: points without their photos)."""
     paths = output_paths(video, cfg.output_format)
     knn_k, chunk = render_settings(model, points.device.type, out_size, cfg)
     model_timings: dict[str, float] = {}
-    frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings)
+    frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings,
+                           options=options)
     sink = open_sink(paths["video"], cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
     kept, _ = stream_frames(counted(frames, cfg.on_frame, w2c.shape[0]), w2c.shape[0], sink, cfg.contact_frames,
                             cfg.progress, stages)
@@ -235,7 +238,8 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
                                                 far=float(points.far.max()), file_size=cfg.size)
     cfg = replace(cfg, fps=frame_rate(cfg, kind, w2c.shape[0]))
     stages["trajectory"] = time.perf_counter() - t0
-    render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, paths["video"], cfg, stages)
+    render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, paths["video"], cfg, stages,
+                                 options=model_info.options)
     summary = {
         "points_file": str(points_path), "keys": keys_from, "video_size": list(out_size), "frames": int(w2c.shape[0]),
         "fps": cfg.fps, "trajectory": kind, "points": int(points.num_points), "model": model_info.to_dict(),

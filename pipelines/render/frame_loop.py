@@ -15,6 +15,7 @@ from pipelines.render.context_choice import ContextPlan
 from pipelines.render.context_render import ContextRenderer, clamp_k
 from pipelines.render.report import say
 from pointweave.cameras import Cameras
+from pointweave.options import DEFAULT_CHUNK, RenderOptions
 
 __all__ = ["choose_chunk", "counted", "probe_estimate", "render_frames", "render_settings", "stepped_frames"]
 
@@ -33,18 +34,18 @@ def choose_chunk(H: int, W: int, K: int, budget_mb: float, preset_chunk: int) ->
 def render_settings(model, device_type: str, out_size: tuple[int, int], cfg: FlythroughConfig) -> tuple[int, int]:
     """``(K, chunk)`` of a fly-through's renders."""
     knn_k = cfg.K or model.cfg.knn_k
-    preset_chunk = model.cfg.render_chunk
-    if device_type == "cuda":  # the GPU preset chunk, where the model has one
-        preset_chunk = getattr(model.cfg, "render_chunk_gpu", preset_chunk)
+    preset_chunk = DEFAULT_CHUNK.get(device_type, DEFAULT_CHUNK["cpu"])  # the device's default chunk
     return knn_k, cfg.chunk or choose_chunk(*out_size, knn_k, cfg.memory_budget_mb, preset_chunk)
 
 
 def render_frames(model, points, w2c: Tensor, K: Tensor, size: tuple[int, int], knn_k: int | None = None,
-                  chunk: int | None = None, timings: dict | None = None) -> Iterator[Tensor]:
+                  chunk: int | None = None, timings: dict | None = None,
+                  options: RenderOptions | None = None) -> Iterator[Tensor]:
     """Render each camera ``w2c (F, 4, 4)``, ``K (F, 3, 3)`` from one PointSet.
 
     Yields frames ``(3, H, W)`` float in [0, 1] on the CPU, one at a time (memory stays flat).
-    ``timings`` receives the model's per-stage seconds.
+    ``timings`` receives the model's per-stage seconds; ``options`` the render options (``knn_k`` and
+    ``chunk``, when given, override theirs).
     """
     H, W = size
     dev = points.device
@@ -53,7 +54,7 @@ def render_frames(model, points, w2c: Tensor, K: Tensor, size: tuple[int, int], 
         cams = Cameras(K[f].to(dev, torch.float32).view(1, 1, 3, 3), w2c[f].to(dev, torch.float32).view(1, 1, 4, 4),
                        H, W)
         with torch.inference_mode():
-            out = model.render(points, cams, K=knn_k, chunk=chunk, timings=timings)
+            out = model.render(points, cams, options, K=knn_k, chunk=chunk, timings=timings)
         yield out.image[0, 0].clamp(0.0, 1.0).cpu()
 
 

@@ -185,7 +185,7 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         return Encoded(scene, None, sim, context, enc_size, model, info, near, far, how)
     with torch.inference_mode():
         ctx, _, sim = prepare_views(scene, context, size=enc_size)
-        points = model.encode(ctx.to(resolve_device(cfg.device)))
+        points = model.encode(ctx.to(resolve_device(cfg.device)), info.options)
     near, far = float(ctx.near.min()), float(ctx.far.max())
     stages["encode"] += time.perf_counter() - t0
     say(cfg.progress, f"encoded {V} context views ({', '.join(scene.views[i].name for i in context)}) at "

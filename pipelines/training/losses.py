@@ -110,7 +110,7 @@ class NVSLoss(nn.Module):
 
     ``render_output.image`` ``(B, T, 3, H, W)`` against ``batch.target_images``; ``.depth``
     ``(B, T, H, W)`` against ``batch.target_depth``; with ``context_depth_weight`` the PointSet's
-    ``depth`` ``(B, V, H, W)`` against ``batch.context_depth``. ``render_output`` may also be the
+    ``depths`` ``(B, V, H, W)`` against ``batch.context_depth``. ``render_output`` may also be the
     ``(PointSet, RenderOutput)`` pair, or carry its PointSet as ``.points``.
     """
 
@@ -136,8 +136,7 @@ class NVSLoss(nn.Module):
             depth = inverse_depth_l1(out.depth, batch.target_depth)
             loss = loss + self.cfg.depth_weight * depth
             parts["inv_depth_l1"] = float(depth.detach())
-        # The contract names it ``points.depth``; the model's PointSet currently calls it ``depths``.
-        context_pred = None if points is None else getattr(points, "depth", getattr(points, "depths", None))
+        context_pred = None if points is None else points.depths
         if (self.cfg.context_depth_weight > 0 and context_pred is not None
                 and getattr(batch, "context_depth", None) is not None):
             ctx = inverse_depth_l1(context_pred, batch.context_depth)

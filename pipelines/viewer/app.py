@@ -139,7 +139,7 @@ class ViewerApp:
         self.live = LiveRenderer(source.model, source.scene, source.similarity, source.encode_size,
                                  source.capture_w2c, source.names, source.depth, source.cache,
                                  preset_points=source.preset_points, fixed_points=source.fixed_points,
-                                 device=source.cfg.device, settings=self.settings)
+                                 device=source.cfg.device, settings=self.settings, options=source.info.options)
         H, W = source.encode_size
         self.path = PathModel(size=(H, W))
         self.loops: dict[int, ProgressiveLoop] = {}

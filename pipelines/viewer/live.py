@@ -16,7 +16,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -25,6 +25,7 @@ from torch import Tensor
 from pipelines.render.context_choice import DEFAULT_MARGIN, ContextPlan, PointSetCache, plan_context
 from pipelines.render.support import CaptureGeometry, capture_geometry
 from pointweave.cameras import Cameras
+from pointweave.options import RenderOptions
 
 from .overlay import SupportReading, read_support
 
@@ -114,11 +115,14 @@ class LiveRenderer:
         preset_points: ``{set key: (PointSet, Similarity)}`` already encoded (put in the cache).
         fixed_points: a saved point set (and its similarity) to render every camera from instead.
         device: torch device.
+        options: the :class:`~pointweave.options.RenderOptions` the model was loaded with (``ModelInfo.options``;
+            None: its defaults); the point-budget setting replaces their budget.
     """
 
     def __init__(self, model, scene, similarity, encode_size: tuple[int, int], capture_w2c: Tensor,
                  names: list[str], depth: float, cache: PointSetCache, preset_points: dict | None = None,
-                 fixed_points: tuple | None = None, device: str = "cpu", settings: LiveSettings | None = None):
+                 fixed_points: tuple | None = None, device: str = "cpu", settings: LiveSettings | None = None,
+                 options: RenderOptions | None = None):
         from pipelines.render.context_render import ContextRenderer
 
         self.model, self.scene, self.similarity = model, scene, similarity
@@ -128,6 +132,8 @@ class LiveRenderer:
         self.depth = depth
         self.cache = cache
         self.settings = settings or LiveSettings()
+        self.base_options = options or RenderOptions()
+        self.options = self._with_budget(self.settings.point_budget)
         self.fixed_points = fixed_points
         self.device = torch.device(device)
         self.lock = threading.Lock()  # one model call at a time (the CPU is the limit anyway)
@@ -137,17 +143,22 @@ class LiveRenderer:
         if scene is not None:
             self.renderer = ContextRenderer(model, scene, self.plan, similarity, encode_size, cache,
                                             knn_k=self.settings.K, chunk=LIVE_CHUNK, device=device,
-                                            preset_points=self._preset)
+                                            preset_points=self._preset, options=self.options)
         self.frames = 0
 
     # ------------------------------------------------------------------ settings
-    def set_point_budget(self, name: str | None) -> None:
-        """Encode-time budget: the cached sets were encoded with the old one, so they are dropped."""
+    def _with_budget(self, name: str | None) -> RenderOptions:
+        """The base options with point budget ``name`` (None: the base options' own, the preset's by default)."""
         from pointweave.model.budget import parse_budget
 
+        return self.base_options if name is None else replace(self.base_options, point_budget=parse_budget(name))
+
+    def set_point_budget(self, name: str | None) -> None:
+        """Encode-time budget: the cached sets were encoded with the old one, so they are dropped."""
         with self.lock:
-            if name is not None:
-                self.model.cfg.point_budget = parse_budget(name)
+            self.options = self._with_budget(name)
+            if self.renderer is not None:
+                self.renderer.options = self.options
             self.settings.point_budget = name
             self.cache.items.clear()
             self.cache.sizes.clear()
@@ -220,7 +231,7 @@ class LiveRenderer:
         cams = Cameras(K.to(dev, torch.float32).view(1, 1, 3, 3), w2c.to(dev, torch.float32).view(1, 1, 4, 4), *size)
         with torch.inference_mode():
             K_ray = None if self.settings.K is None else max(1, min(int(self.settings.K), points.num_points))
-            out = self.model.render(points, cams, K=K_ray, chunk=LIVE_CHUNK, timings=timings)
+            out = self.model.render(points, cams, self.options, K=K_ray, chunk=LIVE_CHUNK, timings=timings)
         return out.image[0, 0].clamp(0.0, 1.0).float().cpu()
 
     def warm(self) -> None:

@@ -8,9 +8,11 @@ retrieval.py  §3.3 context colours at x_i = o_i + d̂_i d_i, validity, occlusio
 decoder.py    §3.3 φ_Z, φ_W (eq. 3) and the NAFNet-style decoder
 stages.py     the render's stages: project → knn → attention → retrieval → cues → decode
 pointweave.py encode() and render(), the loop around the stages
+describe.py   a preset's sizes and parameter counts (``pointweave info``)
 """
 
+from .describe import describe_preset
 from .points import PointSet
 from .pointweave import NUM_CUES, PointWeave, RenderOutput
 
-__all__ = ["PointWeave", "PointSet", "RenderOutput", "NUM_CUES"]
+__all__ = ["PointWeave", "PointSet", "RenderOutput", "NUM_CUES", "describe_preset"]

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..presets import AttentionConfig
+from ..config import AttentionConfig
 
 __all__ = [
     "PositionalEncoding",
@@ -374,7 +374,8 @@ class _Pairs:
 
 def _pair_geometry(origins: Tensor, dirs: Tensor, ex: Tensor, ey: Tensor, idx: Tensor, valid: Tensor,
                    positions: Tensor, normals: Tensor) -> _Pairs:
-    """eq. 1's x_ij, y_ij, t_ij, t⁰_i, offset and cosine for rays ``(B, n, 3)`` and candidates ``idx`` ``(B, n, K)`` of points ``(B, M, 3)``."""
+    """eq. 1's x_ij, y_ij, t_ij, t⁰_i, offset and cosine for rays ``(B, n, 3)`` and candidates ``idx``
+    ``(B, n, K)`` of points ``(B, M, 3)``."""
     B, n, K = idx.shape
     M = positions.shape[1]
     N = B * n  # rays of the chunk

@@ -4,7 +4,7 @@
 seen by V views carries V copies, and cells whose depth match was unsure carry points the
 renderer hardly uses. :func:`apply_budget` returns a smaller :class:`PointSet` (the same
 fields, M smaller, the kept points in their original order) according to a
-:class:`~pointweave.presets.PointBudget`:
+:class:`~pointweave.options.PointBudget`:
 
 1. ``grid_step`` g > 1 keeps the points whose lifting-grid cell (i, j) has i ≡ j ≡ 0 (mod g)
    (g = 2 is the "stride 8" budget: M / 4). With ``detail_depth`` / ``detail_color`` set
@@ -44,7 +44,7 @@ import torch
 from torch import Tensor
 
 from ..cameras import project
-from ..presets import PointBudget
+from ..options import PointBudget
 from .points import PointSet
 
 __all__ = ["PointBudget", "apply_budget", "keep_mask", "BUDGET_SETTINGS", "budget_setting", "parse_budget",
@@ -235,22 +235,4 @@ def take_points(points: PointSet, index: Tensor) -> PointSet:
 
     Used by :func:`apply_budget` and to subsample a point set (``pointweave bench``'s cost growth in M).
     """
-    def gather(t: Tensor) -> Tensor:
-        idx = index.view(*index.shape, *([1] * (t.ndim - 2))).expand(*index.shape, *t.shape[2:])
-        return torch.gather(t, 1, idx)
-
-    return PointSet(
-        positions=gather(points.positions),
-        base=gather(points.base),
-        mats=gather(points.mats),
-        dirs=gather(points.dirs),
-        colors=gather(points.colors),
-        confidence=gather(points.confidence),
-        source_view=gather(points.source_view),
-        images=points.images,
-        cameras=points.cameras,
-        depths=points.depths,
-        near=points.near,
-        far=points.far,
-        coarse_depths=points.coarse_depths,
-    )
+    return points.take(index)

@@ -11,6 +11,7 @@ and n_j = (p_j − o_src) / ‖p_j − o_src‖ is the unit direction from its s
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, fields
 
@@ -19,7 +20,10 @@ from torch import Tensor, nn
 
 from ..cameras import Cameras
 
-__all__ = ["PointSet", "PointHeads", "lift_points"]
+__all__ = ["PointSet", "PointHeads", "lift_points", "PER_POINT_FIELDS"]
+
+#: The PointSet fields with one row per point, ``(B, M, ...)``; the others are per view or per scene.
+PER_POINT_FIELDS = ("positions", "base", "mats", "dirs", "colors", "confidence", "source_view")
 
 _FORMAT = "pointweave.pointset"
 _VERSION = 1
@@ -65,10 +69,15 @@ def lift_points(depth_points: Tensor, cameras: Cameras, stride: int) -> tuple[Te
 
 @dataclass
 class PointSet:
-    """The scene as PointWeave renders it; produced once per scene by ``PointWeave.encode``.
+    """The scene as PointWeave renders it.
 
-    Attributes (M = V·(H/4)·(W/4) points as lifted; fewer after an adaptive point budget,
-    :mod:`pointweave.model.budget`):
+    Produced by ``PointWeave.encode`` (once per scene) and by the PLY loader
+    (:func:`pointweave.ply.load_ply`, the same fields read back); everything else derives one from
+    another (:meth:`to`, :meth:`detach`, :meth:`select`, :meth:`take`). One name per field: the
+    per-view depth maps are ``depths``, everywhere.
+
+    Attributes (B scenes, V context views of H × W; M = V·(H/4)·(W/4) points as lifted, fewer after an
+    adaptive point budget, :mod:`pointweave.model.budget`):
         positions: ``(B, M, 3)`` p_j, in the normalized frame of the context cameras.
         base: ``(B, M, C)`` b_j.
         mats: ``(B, M, C, R)`` A_j.
@@ -107,11 +116,6 @@ class PointSet:
         return self.positions.shape[1]
 
     @property
-    def depth(self) -> Tensor:
-        """Alias of :attr:`depths` (``(B, V, H, W)``), the name the pipelines' contract uses."""
-        return self.depths
-
-    @property
     def num_views(self) -> int:
         return self.images.shape[1]
 
@@ -147,6 +151,14 @@ class PointSet:
 
     def detach(self) -> PointSet:
         return self._map(lambda t: t.detach())
+
+    def take(self, index: Tensor) -> PointSet:
+        """The points at ``index`` ``(B, M')`` long (per batch element); the per-view fields are shared as they are."""
+        def gather(t: Tensor) -> Tensor:
+            idx = index.view(*index.shape, *([1] * (t.ndim - 2))).expand(*index.shape, *t.shape[2:])
+            return torch.gather(t, 1, idx)
+
+        return dataclasses.replace(self, **{name: gather(getattr(self, name)) for name in PER_POINT_FIELDS})
 
     def select(self, index) -> PointSet:
         """Batch elements ``index`` (a slice or list), keeping the batch dimension."""

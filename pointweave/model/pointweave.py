@@ -22,9 +22,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..cameras import Cameras, pixel_grid
+from ..config import ModelConfig
 from ..errors import PointWeaveError
-from ..options import RenderOptions, RenderPlan
-from ..presets import ModelConfig, get_preset
+from ..options import PointBudget, RenderOptions, RenderPlan
+from ..presets import get_preset, preset_budget
 from ..views import Views
 from .attention import RayPointAttention
 from .backbone import DepthBackbone, depth_from_tau
@@ -32,8 +33,20 @@ from .budget import apply_budget
 from .decoder import NAFDecoder
 from .points import PointHeads, PointSet, lift_points
 from .retrieval import retrieval_views
-from .stages import (NUM_CUES, Cues, RayFeatures, StageTimer, attend, decode, entropy_scale, find_neighbours,
-                     pixel_chunks, point_table, project, retrieve)
+from .stages import (
+    NUM_CUES,
+    Cues,
+    RayFeatures,
+    StageTimer,
+    attend,
+    decode,
+    entropy_scale,
+    find_neighbours,
+    pixel_chunks,
+    point_table,
+    project,
+    retrieve,
+)
 
 __all__ = ["PointWeave", "RenderOutput", "NUM_CUES"]
 
@@ -80,12 +93,18 @@ class RenderOutput:
 
 
 class PointWeave(nn.Module):
-    """The PointWeave network. ``PointWeave("cpu")`` or ``PointWeave(get_preset("paper"))``."""
+    """The PointWeave network. ``PointWeave("cpu")`` or ``PointWeave(get_preset("paper"))``.
+
+    ``cfg`` (a frozen :class:`~pointweave.config.ModelConfig`) is what the network is; encode and render
+    take a :class:`~pointweave.options.RenderOptions` for how to run it and never change ``cfg``.
+    """
 
     def __init__(self, cfg: ModelConfig | str = "paper"):
         super().__init__()
         if isinstance(cfg, str):
             cfg = get_preset(cfg)
+        if not isinstance(cfg, ModelConfig):
+            raise PointWeaveError(f"PointWeave needs a ModelConfig or a preset name, got {type(cfg).__name__}")
         self.cfg = cfg
         C, R = cfg.point_dim, cfg.rank
         self.backbone = DepthBackbone(cfg.backbone, C, cfg.stride)
@@ -150,20 +169,15 @@ class PointWeave(nn.Module):
             coarse_depths=out.coarse_depth,
         )
         # the adaptive point budget (issue #7): inference only unless the budget says in_training
-        return apply_budget(points, self._budget(options), stride=s, training=self.training)
+        return apply_budget(points, self.budget_for(options), stride=s, training=self.training)
 
     # ------------------------------------------------------------------ options
-    def _budget(self, options: RenderOptions | None):
-        """The point budget ``encode`` applies: the options', else the model's default."""
+    def budget_for(self, options: RenderOptions | None) -> PointBudget:
+        """The point budget ``encode`` applies with ``options``: theirs, else the preset's
+        (:func:`~pointweave.presets.preset_budget`)."""
         if options is not None and options.point_budget is not None:
             return options.point_budget
-        return self.cfg.point_budget
-
-    def _plan(self, options: RenderOptions | None, device: torch.device) -> RenderPlan:
-        options = options or RenderOptions()
-        if options.k_min is None and self.cfg.knn_k_min is not None:
-            options = dataclasses.replace(options, k_min=self.cfg.knn_k_min)
-        return options.plan(self.cfg.knn_k, device)
+        return preset_budget(self.cfg.name)
 
     # ------------------------------------------------------------------ §3.2–3.3
     def render(self, points: PointSet, target_cameras: Cameras, options: RenderOptions | None = None, *,
@@ -185,7 +199,7 @@ class PointWeave(nn.Module):
         given = {"K": K, "chunk": chunk, "k_min": k_min, "k_radius": k_radius, "knn_backend": knn_backend,
                  "retrieval": retrieval}
         options = dataclasses.replace(options or RenderOptions(), **{k: v for k, v in given.items() if v is not None})
-        plan = self._plan(options, points.device)
+        plan = options.plan(self.cfg.knn_k, points.device)
         cams = target_cameras
         if cams.K.ndim == 3:
             cams = cams.reshape(cams.K.shape[0], 1)
