@@ -8,51 +8,65 @@ This package imports ``pointweave`` but never ``pipelines``.
 from __future__ import annotations
 
 import os
-import signal
-import threading
-
-import pycolmap  # noqa: F401  (imported here, once, so the signal handlers can be put back below)
 
 from .errors import IngestError
+from .signals import restore_signal_handlers  # first: pycolmap's import, then Python's handlers back
 
-
-# Importing pycolmap installs glog's failure-signal handler for SIGTERM/SIGINT at the C level, which
-# kills the process without Python's cleanup (a SIGTERM during an ingest left a `.scene.partial.*`
-# folder behind). Re-installing Python's own handlers keeps Ctrl-C/SIGTERM a KeyboardInterrupt (the
-# CLI's handler), so atomic outputs are removed.
-def restore_signal_handlers() -> None:
-    """Put Python's SIGTERM/SIGINT handlers back at the C level (pycolmap's glog replaces them at
-    import and again while mapping)."""
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            handler = signal.getsignal(sig)
-            if handler is not None:
-                signal.signal(sig, handler)
-
-
-restore_signal_handlers()
-
-__all__ = ["IngestError", "ingest_any"]
+__all__ = ["IngestError", "ingest_any", "restore_signal_handlers"]
 
 
 def ingest_any(source: str | os.PathLike, out: str | os.PathLike, fmt: str | None = None, sfm=None,
                video=None, options=None, overwrite: bool = False):
-    """Any supported input -> Scene folder ``out``. ``fmt`` (see :data:`ingest.detect.FORMATS`)
-    defaults to :func:`ingest.detect.detect_format`. Returns ``(Scene, IngestReport)``."""
-    from .detect import FORMATS, detect_format
+    """Any supported input -> Scene folder ``out``. Returns ``(Scene, IngestReport)``.
 
-    fmt = fmt or detect_format(source)
-    if fmt not in FORMATS:
-        raise IngestError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    ``fmt`` (see :data:`ingest.detect.FORMATS`) is used as given. Without it the format comes from
+    :func:`ingest.detect.detect`: its notes (formats passed over and why, a choice between several)
+    are warnings, and when the chosen importer fails on a file it warns with that one line and falls
+    back to the next candidate (photos last, by SfM), so a broken camera file never ends the ingest
+    while the photos are still there.
+    """
+    import warnings
+
+    from pointweave.atomic import check_output
+
+    from .detect import FORMATS, detect
+
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise IngestError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+        return _ingest_as(fmt, source, out, sfm, video, options, overwrite)
+    check_output(out, overwrite)  # refuse before any work
+    detection = detect(source)
+    for note in detection.notes():
+        warnings.warn(note, stacklevel=2)
+    candidates = detection.candidates
+    passed_over = [f"{e.format}: {e.problem}" for e in detection.rejected]
+    for k, candidate in enumerate(candidates):
+        try:
+            return _ingest_as(candidate.format, source, out, sfm, video, options, overwrite)
+        except IngestError as err:
+            line = str(err).splitlines()[0]
+            if k + 1 == len(candidates):
+                # the last candidate failed: say why the dataset files were passed over, on the same line
+                raise IngestError(line + (f" (also tried {passed_over[0]})" if passed_over else "")) from None
+            warnings.warn(f"{line}; falling back to {candidates[k + 1].format}", stacklevel=2)
+            passed_over.insert(0, f"{candidate.format}: {line}")
+    raise IngestError(f"{source}: nothing to ingest")  # detect() raises before an empty candidate list
+
+
+def _ingest_as(fmt: str, source, out, sfm, video, options, overwrite: bool):
     if fmt == "photos":
-        from .detect import photo_folder
         from .photos import ingest_photos
 
-        return ingest_photos(photo_folder(source), out, sfm, overwrite=overwrite)
+        return ingest_photos(source, out, sfm, overwrite=overwrite)
     if fmt == "video":
         from .video import ingest_video
 
         return ingest_video(source, out, video, sfm, overwrite=overwrite)
-    from .formats import get_importer
+    from .formats import ImportOptions, get_importer
 
+    if fmt == "colmap" and sfm is not None:  # a COLMAP database without a model is mapped with these
+        from dataclasses import replace
+
+        options = replace(options or ImportOptions(), sfm=sfm)
     return get_importer(fmt)(source, out, options, overwrite=overwrite)

@@ -2,9 +2,10 @@
 
 Stages (each timed in the report and shown with a progress bar):
 
-1. ``load``: read every image once with :func:`pointweave.images.load_image` (EXIF rotation,
-   grayscale / RGBA / 16-bit all become upright 8-bit RGB), downscale to ``max_image_size`` and
-   write PNG copies grouped by camera (same size and EXIF make/model/focal share intrinsics).
+1. ``load``: read every image once at a bounded size (:mod:`ingest.photo_load`: EXIF rotation,
+   grayscale / RGBA / 16-bit all become upright 8-bit RGB; JPEGs decoded at reduced scale), downscale
+   to ``max_image_size`` and write PNG copies grouped by camera (same sub-folder, size and EXIF
+   make/model/focal share intrinsics).
    Unreadable files are skipped with a warning.
 2. ``extract``: SIFT (``Device.cpu``).
 3. ``match``: exhaustive up to ``exhaustive_max_images`` images, else sequential (numbered names)
@@ -18,6 +19,7 @@ Stages (each timed in the report and shown with a progress bar):
 from __future__ import annotations
 
 import copy
+import math
 import os
 import re
 import shutil
@@ -26,7 +28,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pycolmap
 from PIL import Image
@@ -34,14 +35,15 @@ from tqdm import tqdm
 
 from pointweave.atomic import atomic_dir, check_output
 from pointweave.errors import ImageError
-from pointweave.images import IMAGE_SUFFIXES, load_image, save_image
+from pointweave.images import IMAGE_SUFFIXES, save_image
 from pointweave.scene import Scene
 
 from .errors import IngestError
 from .nearfar import NearFarConfig, near_far_for_views
+from .photo_load import load_bounded
 from .report import IngestReport
 from .undistort import pinhole_K
-from .writer import PosedImage, safe_name, working_size, write_scene
+from .writer import PosedImage, safe_name, write_scene
 
 __all__ = ["SfMConfig", "ingest_photos", "reconstruct", "scan_images", "exhaustive_pairs",
            "sequential_pairs", "choose_matching", "write_colmap_model"]
@@ -89,6 +91,9 @@ class SfMConfig:
     # 18 px off-centre): median rotation error 0.78° -> 0.19°; templeSparseRing (16 photos) would go
     # 0.83° -> 1.67° (too little data pins it down), hence the threshold.
     principal_point_min_images: int = 30
+    # Registered photos demanded (``--min-registered``): an int is a count, a float in (0, 1] a
+    # fraction of the readable photos. 2 (the default) accepts any model that poses two photos.
+    min_registered: int | float = 2
     seed: int = 0
     num_threads: int = -1
     near_far: NearFarConfig = field(default_factory=NearFarConfig)
@@ -103,6 +108,11 @@ class SfMConfig:
         models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]
         if self.camera_model not in models:
             raise IngestError(f"--camera-model must be a COLMAP model ({', '.join(models)}), got {self.camera_model!r}")
+        need = self.min_registered
+        if isinstance(need, bool) or not isinstance(need, (int, float)) or (
+                isinstance(need, float) and not 0.0 < need <= 1.0) or (isinstance(need, int) and need < 1):
+            raise IngestError(f"--min-registered must be a fraction in (0, 1] (e.g. 0.8) or a count >= 1 "
+                              f"(e.g. 20), got {need!r}")
         if self.intrinsics is not None and (len(self.intrinsics) != 4 or min(self.intrinsics[:2]) <= 0):
             raise IngestError(f"--intrinsics must be fx,fy,cx,cy with positive focals, got {self.intrinsics}")
 
@@ -110,6 +120,11 @@ class SfMConfig:
 # ------------------------------------------------------------------------------- scanning
 def _natural_key(path: Path) -> list:
     return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
+
+
+def natural_sorted(paths) -> list[Path]:
+    """``paths`` in natural order (``img2`` before ``img10``)."""
+    return sorted(paths, key=_natural_key)
 
 
 def scan_images(folder: str | os.PathLike) -> tuple[list[Path], list[Path]]:
@@ -206,34 +221,38 @@ def _exif_camera(path: Path) -> tuple[tuple, float | None]:
         return (None, None, None), None
 
 
-def _prepare(paths: Sequence[Path], image_dir: Path, config: SfMConfig, report: IngestReport) -> list[_Prepared]:
-    groups: dict[tuple, int] = {}
+def _prepare(paths: Sequence[Path], image_dir: Path, config: SfMConfig, report: IngestReport,
+             groups: Sequence[str] | None = None) -> list[_Prepared]:
+    """Upright SfM copies at ``max_image_size`` under ``image_dir/g<camera>/``. Photos share a camera
+    when size and EXIF make/model/focal agree, and (``groups``: one label per path, the sub-folder of a
+    nested capture) come from the same sub-folder."""
+    cameras: dict[tuple, int] = {}
     out: list[_Prepared] = []
     used: set[str] = set()
-    for path in tqdm(paths, desc="load images", unit="img", disable=not config.progress):
+    labels = list(groups) if groups is not None else [""] * len(paths)
+    for path, label in tqdm(list(zip(paths, labels, strict=True)), desc="load images", unit="img",
+                            disable=not config.progress):
         try:
-            image = load_image(path)
+            image, (w0, h0) = load_bounded(path, config.max_image_size)
         except ImageError as err:
             report.skip(path, str(err).split(": ", 1)[-1])
             continue
-        h0, w0 = image.shape[:2]
         if min(h0, w0) < 16:
             report.skip(path, f"image is only {w0}x{h0} pixels")
             continue
-        w, h = working_size(w0, h0, config.max_image_size)
-        if (w, h) != (w0, h0):
-            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+        h, w = image.shape[:2]
         exif_key, f35 = _exif_camera(path)
-        key = ("image", len(out)) if config.camera_per_image else (w, h, *exif_key)
-        group = groups.setdefault(key, len(groups))
-        stem = safe_name(path.stem)
+        key = ("image", len(out)) if config.camera_per_image else (label, w, h, *exif_key)
+        group = cameras.setdefault(key, len(cameras))
+        stem = safe_name(f"{label}_{path.stem}" if label else path.stem)
         base, k = stem, 1
         while stem.lower() in used:
             stem, k = f"{base}_{k}", k + 1
         used.add(stem.lower())
         rel = f"g{group}/{stem}.png"
         save_image(image_dir / rel, image)
-        out.append(_Prepared(path, path.name, rel, w, h, w / w0, f35))
+        name = f"{label.replace('/', '_')}_{path.name}" if label else path.name
+        out.append(_Prepared(path, name, rel, w, h, w / w0, f35))
     return out
 
 
@@ -503,6 +522,7 @@ def reconstruct(
     report: IngestReport | None = None,
     source: str | os.PathLike | None = None,
     ordered: bool | None = None,
+    groups: Sequence[str] | None = None,
 ) -> tuple[Scene, IngestReport]:
     """Run SfM on image files and write the Scene folder ``out`` atomically.
 
@@ -518,21 +538,21 @@ def reconstruct(
     previous_log_level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 0 if config.verbose else 2  # COLMAP logs every image otherwise
     try:
-        return _reconstruct(paths, out, config, overwrite, report, source, ordered)
+        return _reconstruct(paths, out, config, overwrite, report, source, ordered, groups)
     finally:
         pycolmap.logging.minloglevel = previous_log_level
-        from . import restore_signal_handlers
+        from .signals import restore_signal_handlers
 
         restore_signal_handlers()
 
 
 def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite: bool, report: IngestReport,
-                 source: str, ordered: bool | None) -> tuple[Scene, IngestReport]:
+                 source: str, ordered: bool | None, groups: Sequence[str] | None = None) -> tuple[Scene, IngestReport]:
     with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
         work = Path(tmp)
         image_dir = work / "images"
         with report.stage("load"):
-            prepared = _prepare(paths, image_dir, config, report)
+            prepared = _prepare(paths, image_dir, config, report, groups)
         if len(prepared) < 2:
             raise IngestError(f"{source}: only {len(prepared)} readable image(s) of {len(paths)}; SfM needs at "
                               "least 2 overlapping photos (see the warnings above for skipped files)")
@@ -544,77 +564,119 @@ def _reconstruct(paths: Sequence[Path], out: Path, config: SfMConfig, overwrite:
         shutil.copy2(db, features_db)  # before matching: the wide-baseline pass matches again from here
         with report.stage("match"):
             _match(db, work, prepared, mode, config, report)
-        with report.stage("map"):
-            best = _map(db, image_dir, work, len(prepared), config, report)
-        if config.wide_baseline_retry and (best is None or best.num_reg_images() < len(prepared)):
-            with report.stage("map"):
-                wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)
-            if wide is not None and (best is None or wide.num_reg_images() > best.num_reg_images()):
-                best = wide
-        from . import restore_signal_handlers
+        best = map_with_retries(db, features_db, image_dir, work, prepared, mode, config, report)
+        return finish_sfm(best, prepared, image_dir, work, out, config, overwrite, report, source, mode)
 
-        restore_signal_handlers()  # mapping re-installs glog's handler; the atomic write below needs Python's
-        registered = 0 if best is None else best.num_reg_images()
-        if registered < 2:
-            raise IngestError(
-                f"{source}: SfM registered {registered} of {len(prepared)} images; the photos do not overlap "
-                "enough to be posed together. Try: photos taken closer together (>= 60% overlap between "
-                "neighbours), --matching exhaustive, a larger --max-image-size, or known --intrinsics")
+
+def map_with_retries(db: Path, features_db: Path, image_dir: Path, work: Path, prepared: list, mode: str,
+                     config: SfMConfig, report: IngestReport) -> pycolmap.Reconstruction | None:
+    """Incremental mapping (default, then relaxed), then the wide-baseline pass from the unmatched
+    ``features_db`` while photos are left out; the model with the most registered photos."""
+    with report.stage("map"):
+        best = _map(db, image_dir, work, len(prepared), config, report)
+    if config.wide_baseline_retry and (best is None or best.num_reg_images() < len(prepared)):
         with report.stage("map"):
-            best = _refine_principal_point(best, config, report)
-        report.images_registered = registered
-        report.mean_reprojection_error_px = round(float(best.compute_mean_reprojection_error()), 4)
-        report.num_points = int(best.num_points3D())
-        reg_names = {img.name for img in best.images.values() if img.has_pose}
-        for p in prepared:
-            if p.rel not in reg_names:
-                report.skip(p.source, "not registered by SfM (too few matches with the other photos)")
-        report.details["cameras"] = [{"model": c.model_name, "width": c.width, "height": c.height,
-                                      "params": [round(float(v), 6) for v in c.params]}
-                                     for c in best.cameras.values()]
-        with report.stage("undistort"):
-            rec, undist_images = _undistort(best, image_dir, work, config.progress)
-            by_rel = {p.rel: p for p in prepared}
-            images = sorted((img for img in rec.images.values() if img.has_pose),
-                            key=lambda img: prepared.index(by_rel[img.name]))
-            w2c = np.stack([_w2c(img) for img in images])
-            visible = [np.array([rec.points3D[pt.point3D_id].xyz for pt in img.points2D if pt.has_point3D()],
-                                dtype=np.float64).reshape(-1, 3) for img in images]
-            bounds = near_far_for_views(w2c, visible, config.near_far)
-            posed = []
-            for img, pose, nf in zip(images, w2c, bounds, strict=True):
-                camera = rec.cameras[img.camera_id]
-                p = by_rel[img.name]
-                suffix = ".jpg" if p.source.suffix.lower() in (".jpg", ".jpeg") else ".png"
-                posed.append(PosedImage(p.name, pinhole_K(camera), pose, camera.width, camera.height,
-                                        source=undist_images / img.name, suffix=suffix,
-                                        near=None if nf is None else nf[0], far=None if nf is None else nf[1]))
-            if any(nf is None for nf in bounds):
-                report.warn(f"{source}: some views see no sparse points; their near/far are left unset")
-        provenance = {"importer": "photos", "source": source, "matching": mode,
-                      "options": report.options}
-        restore_signal_handlers()  # and so does the undistorter
-        with atomic_dir(out, overwrite=overwrite) as tmp_out:
-            with report.stage("write"):
-                scene = write_scene(tmp_out, posed, provenance, max_size=config.working_size,
-                                    progress=config.progress)
-                for img in rec.images.values():
-                    img.name = by_rel[img.name].name
-                write_colmap_model(rec, scene, tmp_out / "sparse")
-            report.save(tmp_out)
+            wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)
+        if wide is not None and (best is None or wide.num_reg_images() > best.num_reg_images()):
+            best = wide
+    return best
+
+
+def required_registered(config: SfMConfig, photos: int) -> int:
+    """Registered photos the ingest demands: ``min_registered`` as a count, or as a fraction of the
+    readable photos (rounded up); never fewer than 2 (a pose needs a second view)."""
+    need = config.min_registered
+    count = math.ceil(need * photos - 1e-9) if isinstance(need, float) else int(need)
+    return max(2, count)
+
+
+def finish_sfm(best: pycolmap.Reconstruction | None, prepared: list, image_dir: Path, work: Path, out: Path,
+               config: SfMConfig, overwrite: bool, report: IngestReport, source: str,
+               mode: str) -> tuple[Scene, IngestReport]:
+    """Check the registered count, refine, undistort and write the Scene of the model ``best``."""
+    from .signals import restore_signal_handlers
+
+    restore_signal_handlers()  # mapping re-installs glog's handler; the atomic write below needs Python's
+    registered = 0 if best is None else best.num_reg_images()
+    if registered < 2:
+        raise IngestError(
+            f"{source}: SfM registered {registered} of {len(prepared)} images; the photos do not overlap "
+            "enough to be posed together. Try: photos taken closer together (>= 60% overlap between "
+            "neighbours), --matching exhaustive, a larger --max-image-size, or known --intrinsics")
+    need = required_registered(config, len(prepared))
+    if registered < need:
+        raise IngestError(
+            f"{source}: SfM registered {registered} of {len(prepared)} photos, fewer than --min-registered "
+            f"asks ({need}); add photos between the ones left out (listed as skipped above) or lower "
+            "--min-registered")
+    with report.stage("map"):
+        best = _refine_principal_point(best, config, report)
+    report.images_registered = registered
+    report.mean_reprojection_error_px = round(float(best.compute_mean_reprojection_error()), 4)
+    report.num_points = int(best.num_points3D())
+    reg_names = {img.name for img in best.images.values() if img.has_pose}
+    for p in prepared:
+        if p.rel not in reg_names:
+            report.skip(p.source, "not registered by SfM (too few matches with the other photos)")
+    report.details["cameras"] = [{"model": c.model_name, "width": c.width, "height": c.height,
+                                  "params": [round(float(v), 6) for v in c.params]}
+                                 for c in best.cameras.values()]
+    with report.stage("undistort"):
+        rec, undist_images = _undistort(best, image_dir, work, config.progress)
+        by_rel = {p.rel: p for p in prepared}
+        images = sorted((img for img in rec.images.values() if img.has_pose),
+                        key=lambda img: prepared.index(by_rel[img.name]))
+        w2c = np.stack([_w2c(img) for img in images])
+        visible = [np.array([rec.points3D[pt.point3D_id].xyz for pt in img.points2D if pt.has_point3D()],
+                            dtype=np.float64).reshape(-1, 3) for img in images]
+        bounds = near_far_for_views(w2c, visible, config.near_far)
+        posed = []
+        for img, pose, nf in zip(images, w2c, bounds, strict=True):
+            camera = rec.cameras[img.camera_id]
+            p = by_rel[img.name]
+            suffix = ".jpg" if p.source.suffix.lower() in (".jpg", ".jpeg") else ".png"
+            posed.append(PosedImage(p.name, pinhole_K(camera), pose, camera.width, camera.height,
+                                    source=undist_images / img.name, suffix=suffix,
+                                    near=None if nf is None else nf[0], far=None if nf is None else nf[1]))
+        if any(nf is None for nf in bounds):
+            report.warn(f"{source}: some views see no sparse points; their near/far are left unset")
+    provenance = {"importer": "photos", "source": source, "matching": mode,
+                  "options": report.options}
+    restore_signal_handlers()  # and so does the undistorter
+    with atomic_dir(out, overwrite=overwrite) as tmp_out:
+        with report.stage("write"):
+            scene = write_scene(tmp_out, posed, provenance, max_size=config.working_size,
+                                progress=config.progress)
+            for img in rec.images.values():
+                img.name = by_rel[img.name].name
+            write_colmap_model(rec, scene, tmp_out / "sparse")
+        report.save(tmp_out)
     return Scene.load(out), report
 
 
 def ingest_photos(folder: str | os.PathLike, out: str | os.PathLike, config: SfMConfig | None = None,
                   overwrite: bool = False) -> tuple[Scene, IngestReport]:
-    """``pointweave ingest PHOTOS_DIR -o SCENE_DIR``: a photo folder -> Scene (see module docstring)."""
+    """``pointweave ingest PHOTOS_DIR -o SCENE_DIR``: a photo folder -> Scene (see module docstring).
+
+    The photos may sit in ``folder``, in one of its :data:`ingest.detect.PHOTO_SUBFOLDERS`
+    (``images/``, ...) or in sub-folders of it, one camera each (:func:`ingest.detect.find_photos`).
+    """
+    from .detect import find_photos
+
     folder = Path(folder)
     check_output(out, overwrite)  # refuse before minutes of work, not after
-    images, ignored = scan_images(folder)
-    report = IngestReport(source=str(folder), format="photos")
+    found = find_photos(folder)
+    if found.groups is None:
+        images, ignored = scan_images(found.folder)
+    else:
+        images, ignored = found.files, []
+    report = IngestReport(source=str(found.folder), format="photos")
     for path in ignored:
         report.ignored.append({"file": str(path), "reason": "not an image file"})
     if not images:
-        raise IngestError(f"{folder}: no image files (JPEG/PNG/TIFF/WebP/BMP) found; "
+        raise IngestError(f"{found.folder}: no image files (JPEG/PNG/TIFF/WebP/BMP) found; "
                           f"{len(ignored)} other file(s) were ignored")
-    return reconstruct(images, out, config, overwrite=overwrite, report=report, source=folder)
+    if found.groups is not None:
+        report.details["camera_folders"] = sorted(set(found.groups))
+    return reconstruct(images, out, config, overwrite=overwrite, report=report, source=found.folder,
+                       groups=found.groups)

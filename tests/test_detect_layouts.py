@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from conftest import SHARED_DATA
 from PIL import Image
 
-from ingest.detect import PHOTO_SUBFOLDERS, detect_format, photo_folder
+from ingest.detect import PHOTO_SUBFOLDERS, detect_format, find_photos, photo_folder
 from ingest.errors import IngestError
 
 
@@ -39,10 +40,14 @@ def test_full_resolution_photos_are_preferred(tmp_path):
     assert photo_folder(tmp_path / "d") == tmp_path / "d"
 
 
-def test_unknown_subfolders_are_not_guessed(tmp_path):
+def test_photos_in_any_subfolder_are_found(tmp_path):
+    # one sub-folder of any name is a flat capture; several are one camera each (find_photos)
     _photos(tmp_path / "c" / "holiday")
-    with pytest.raises(IngestError, match="no photos and no known dataset files"):
-        detect_format(tmp_path / "c")
+    assert detect_format(tmp_path / "c") == "photos"
+    assert find_photos(tmp_path / "c").folder == tmp_path / "c" / "holiday"
+    _photos(tmp_path / "d" / "depth")  # per-view data that is not a photo is never a camera
+    with pytest.raises(IngestError, match="no photos and no readable dataset files"):
+        detect_format(tmp_path / "d")
 
 
 def test_an_evaluation_index_does_not_make_realestate10k(tmp_path):
@@ -50,15 +55,24 @@ def test_an_evaluation_index_does_not_make_realestate10k(tmp_path):
     _photos(folder / "images")
     (folder / "index.json").write_text(json.dumps({"0": {"context": [0, 2], "target": [1]}}))
     assert detect_format(folder) == "photos"
-    (folder / "transforms.json").write_text(json.dumps({"frames": []}))
+    (folder / "transforms.json").write_text(json.dumps({"frames": []}))  # no frames: no evidence
+    assert detect_format(folder) == "photos"
+    (folder / "transforms.json").write_text(json.dumps({"camera_angle_x": 0.8, "frames": [
+        {"file_path": f"images/p{i}.jpg", "transform_matrix": np.eye(4).tolist()} for i in range(3)]}))
     assert detect_format(folder) == "transforms_json"
-    np.save(tmp_path / "poses_bounds.npy", np.zeros((3, 17)))
+    poses = np.zeros((3, 17))
+    poses[:, 4], poses[:, 9], poses[:, 14] = 8, 8, 10  # hwf: 8x8 photos, focal 10
+    np.save(tmp_path / "poses_bounds.npy", poses)
+    _photos(tmp_path / "images")
     (tmp_path / "index.json").write_text("{}")
     assert detect_format(tmp_path) == "llff"
     chunks = tmp_path / "re10k"
     chunks.mkdir()
-    (chunks / "index.json").write_text("{}")
-    (chunks / "000000.torch").write_bytes(b"")  # chunks are the evidence of RealEstate10K
+    (chunks / "index.json").write_text(json.dumps({"k": "000000.torch"}))
+    (chunks / "000000.torch").write_bytes(b"")  # an empty chunk is no evidence
+    with pytest.raises(IngestError, match="000000.torch"):
+        detect_format(chunks)
+    torch.save([], chunks / "000000.torch")  # chunks that are torch files are
     assert detect_format(chunks) == "re10k"
 
 

@@ -331,7 +331,7 @@ def test_importers_refuse_an_existing_output(tmp_path):
 
 
 def test_detect_format_refuses_a_scene_and_an_empty_folder(tmp_path):
-    (tmp_path / "scene.json").write_text("{}")
+    (tmp_path / "scene.json").write_text('{"views": []}')
     with pytest.raises(IngestError, match="already a PointWeave Scene"):
         detect_format(tmp_path)
     (tmp_path / "e").mkdir()

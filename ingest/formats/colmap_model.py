@@ -8,6 +8,8 @@ are undistorted; near/far come from the points each image observes.
 from __future__ import annotations
 
 import os
+import sqlite3
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +23,10 @@ from ..nearfar import near_far_for_views
 from ..report import IngestReport
 from ..undistort import pinhole_K, undistort_image, undistorted_camera
 from ..writer import PosedImage
-from .common import ImportOptions, finish, probe_size
+from .colmap_check import check_binary_model
+from .common import Evidence, ImportOptions, finish, probe_size
 
-__all__ = ["import_colmap", "find_model", "is_model_dir"]
+__all__ = ["import_colmap", "find_model", "is_model_dir", "read_model", "probe", "find_database"]
 
 
 def is_model_dir(folder: Path) -> bool:
@@ -32,19 +35,118 @@ def is_model_dir(folder: Path) -> bool:
 
 
 def find_model(folder: Path) -> Path:
-    """The model folder: ``folder`` itself, ``folder/sparse`` or the largest ``folder/sparse/<k>``."""
-    for candidate in (folder, folder / "sparse"):
-        if is_model_dir(candidate):
+    """The model folder: of ``folder`` itself, ``folder/sparse`` and ``folder/sparse/<k>``, the one
+    that reads (:func:`read_model`) with the most posed images; a broken model beside a good one is
+    passed over, and when none reads the first one's error is raised."""
+    return _best_model(folder)[0]
+
+
+def _model_dirs(folder: Path) -> list[Path]:
+    return [p for p in (folder, folder / "sparse", *sorted((folder / "sparse").glob("*")))
+            if p.is_dir() and is_model_dir(p)]
+
+
+def _best_model(folder: Path) -> tuple[Path, pycolmap.Reconstruction]:
+    dirs = _model_dirs(folder)
+    if not dirs:
+        partial = [p for p in (folder, folder / "sparse", *sorted((folder / "sparse").glob("*")))
+                   if p.is_dir() and any(p.glob("cameras.*"))]
+        if partial:
+            raise IngestError(f"{partial[0]}: COLMAP model has cameras but no images.bin/images.txt (no poses); "
+                              "run `pointweave ingest` on the photos instead")
+        raise IngestError(f"{folder}: no COLMAP model (cameras + images .bin/.txt) here or in sparse/")
+    readable, first_error = [], None
+    for d in dirs:
+        try:
+            readable.append((d, read_model(d)))
+        except IngestError as err:
+            first_error = first_error or err
+    if not readable:
+        raise first_error
+    return max(readable, key=lambda m: m[1].num_reg_images())
+
+
+def read_model(model: Path) -> pycolmap.Reconstruction:
+    """Read a sparse model, checking a binary one's records first (see :mod:`.colmap_check`).
+
+    COLMAP 4's ``rigs.bin`` / ``frames.bin`` are left out: a Scene needs only the cameras, the image
+    poses and the points, and pycolmap rebuilds trivial rigs (poses identical, checked on a model of
+    ours), so a corrupt rig file cannot stall the read either.
+    """
+    binary = (model / "cameras.bin").is_file() and (model / "images.bin").is_file()
+    try:
+        if not binary:
+            return pycolmap.Reconstruction(model)
+        check_binary_model(model)
+        with tempfile.TemporaryDirectory(prefix="pointweave-colmap-") as tmp:
+            for name in ("cameras.bin", "images.bin", "points3D.bin"):
+                if (model / name).is_file():
+                    os.symlink((model / name).resolve(), Path(tmp) / name)
+            if not (model / "points3D.bin").is_file():
+                (Path(tmp) / "points3D.bin").write_bytes(bytes(8))  # no points: an empty list
+            return pycolmap.Reconstruction(tmp)
+    except IngestError:
+        raise
+    except Exception as err:  # pycolmap raises plain RuntimeError/ValueError/IndexError on corrupt files
+        raise IngestError(f"{model}: cannot read the COLMAP model ({str(err).splitlines()[0][:160]})") from None
+
+
+def find_database(folder: Path) -> Path | None:
+    """``database.db`` of a COLMAP project (in the folder or a ``colmap/`` / ``distorted/`` sub-folder)."""
+    for candidate in (folder / "database.db", folder / "colmap" / "database.db", folder / "distorted" / "database.db"):
+        if candidate.is_file():
             return candidate
-    subs = [p for p in sorted((folder / "sparse").glob("*")) if p.is_dir() and is_model_dir(p)]
-    if subs:
-        return max(subs, key=lambda p: sum(f.stat().st_size for f in p.glob("images.*")))
-    partial = [p for p in (folder, folder / "sparse", *sorted((folder / "sparse").glob("*")))
-               if p.is_dir() and any(p.glob("cameras.*"))]
-    if partial:
-        raise IngestError(f"{partial[0]}: COLMAP model has cameras but no images.bin/images.txt (no poses); "
-                          "run `pointweave ingest` on the photos instead")
-    raise IngestError(f"{folder}: no COLMAP model (cameras + images .bin/.txt) here or in sparse/")
+    return None
+
+
+def database_images(db: Path) -> tuple[list[str], int, int]:
+    """Image names, keypoint rows and verified pairs of a COLMAP database, read-only (sqlite3 in
+    ``mode=ro``: pycolmap's open would write COLMAP's schema into a file that is not one)."""
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        try:
+            names = [row[0] for row in con.execute("SELECT name FROM images")]
+            keypoints = con.execute("SELECT COUNT(*) FROM keypoints WHERE rows > 0").fetchone()[0]
+            tables = {row[0] for row in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            pairs = (con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+                     if "two_view_geometries" in tables else 0)
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        raise IngestError(f"{db}: not a COLMAP database ({err})") from None
+    return [str(n) for n in names], int(keypoints), int(pairs)
+
+
+def _database_evidence(folder: Path, db: Path) -> Evidence:
+    names, keypoints, _ = database_images(db)
+    if not names or not keypoints:
+        raise IngestError(f"{db}: the COLMAP database holds {len(names)} images and no features; "
+                          "ingest the photos instead")
+    root = _image_root(folder, db, ImportOptions())
+    present = sum((root / n).is_file() for n in names)
+    if not present:
+        raise IngestError(f"{db}: none of the database's {len(names)} images were found under {root}")
+    return Evidence("colmap", present, (str(db),), tier=1)
+
+
+def _has_model_files(folder: Path) -> bool:
+    candidates = (folder, folder / "sparse", *sorted(p for p in (folder / "sparse").glob("*") if p.is_dir()))
+    return any((c / f"cameras{ext}").is_file() for c in candidates for ext in (".bin", ".txt"))
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for a COLMAP project in ``folder``: a readable sparse model whose images exist
+    (tier 2), else a ``database.db`` with features whose images exist (tier 1, mapped on import)."""
+    has_model = _has_model_files(folder)
+    db = find_database(folder)
+    if not has_model:
+        return None if db is None else _database_evidence(folder, db)
+    model, rec = _best_model(folder)
+    root = _image_root(folder, model, ImportOptions())
+    present = sum((root / img.name).is_file() for img in rec.images.values() if img.has_pose)
+    if not present:
+        raise IngestError(f"{model}: none of the model's {rec.num_reg_images()} posed images were found under {root}")
+    return Evidence("colmap", present, (str(model),))
 
 
 def _image_root(folder: Path, model: Path, options: ImportOptions) -> Path:
@@ -61,14 +163,15 @@ def import_colmap(source: str | os.PathLike, out: str | os.PathLike, options: Im
     options = options or ImportOptions()
     check_output(out, overwrite)
     folder = Path(source)
-    model = find_model(folder)
+    db = find_database(folder)
+    if db is not None and not _has_model_files(folder):
+        from ..colmap_database import map_database
+
+        return map_database(folder, db, _image_root(folder, db, options), out, options.sfm, overwrite)
+    model, rec = _best_model(folder)
     root = _image_root(folder, model, options)
     report = IngestReport(source=str(model), format="colmap")
     with report.stage("read"):
-        try:
-            rec = pycolmap.Reconstruction(model)
-        except Exception as err:  # pycolmap raises plain RuntimeError/ValueError on corrupt files
-            raise IngestError(f"{model}: cannot read the COLMAP model ({err})") from None
         images = sorted((img for img in rec.images.values() if img.has_pose), key=lambda img: img.name)
         report.images_found = rec.num_images()
         report.num_points = rec.num_points3D()

@@ -6,6 +6,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pointweave.atomic import atomic_dir
 from pointweave.errors import ImageError
@@ -17,7 +18,7 @@ from ..nearfar import NearFarConfig
 from ..report import IngestReport
 from ..writer import PosedImage, write_scene
 
-__all__ = ["ImportOptions", "finish", "find_images_dir", "sorted_images", "probe_size"]
+__all__ = ["ImportOptions", "Evidence", "finish", "find_images_dir", "sorted_images", "probe_size"]
 
 
 def probe_size(path: Path, report: IngestReport) -> tuple[int, int] | None:
@@ -30,16 +31,44 @@ def probe_size(path: Path, report: IngestReport) -> tuple[int, int] | None:
 
 
 @dataclass
+class Evidence:
+    """What a folder holds for one importer (see :func:`ingest.detect.detect`).
+
+    ``images``: how many images the format would pose that exist on disk; ``files``: the files that
+    make the case; ``problem``: ``"<file>: why"`` when the format's files are present but do not
+    parse (the format is then not a candidate). ``tier`` ranks kinds of evidence before counts:
+    2 known cameras, 1 a COLMAP database still to be mapped, 0 photos only.
+    """
+
+    format: str
+    images: int = 0
+    files: tuple[str, ...] = ()
+    problem: str | None = None
+    tier: int = 2
+
+    @property
+    def fits(self) -> bool:
+        return self.problem is None and self.images > 0
+
+    def describe(self) -> str:
+        what = "scenes" if self.format == "re10k" else {2: "posed images", 1: "images in its database",
+                                                        0: "photos"}[self.tier]
+        return f"{self.format} ({self.images} {what})"
+
+
+@dataclass
 class ImportOptions:
     """``working_size``: long-side cap of the written images (None keeps the source size, so
     re-imports stay exact); ``images``: image sub-folder to use instead of the default;
-    ``scene``: which example of a multi-scene source (RE10K key)."""
+    ``scene``: which example of a multi-scene source (RE10K key); ``sfm``: the
+    :class:`ingest.photos.SfMConfig` for a COLMAP database that still needs mapping."""
 
     working_size: int | None = None
     images: str | None = None
     scene: str | None = None
     near_far: NearFarConfig = field(default_factory=NearFarConfig)
     progress: bool = True
+    sfm: Any = None
     # known cameras without depth bounds: triangulate two-view points with the known poses
     # (ingest.triangulate) for per-view near/far; measured on fox (transforms.json, 256²,
     # 10 triplets): 21.64 → 26.46 dB against the default 0.05–100 range
@@ -86,7 +115,7 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
 def _triangulate_near_far(scene: Scene, folder: Path, report: IngestReport, options: ImportOptions) -> None:
     """Near/far for the views without from points triangulated with the known poses; the points are
     kept beside the Scene (``sparse_points.npz``)."""
-    from ..triangulate import POINTS_FILE, triangulate_known_poses, fill_near_far
+    from ..triangulate import POINTS_FILE, fill_near_far, triangulate_known_poses
 
     points = triangulate_known_poses(scene, progress=options.progress)
     filled = fill_near_far(scene, points, options.near_far)

@@ -21,9 +21,9 @@ from ..convert import rigid_w2c
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, find_images_dir, finish, probe_size, sorted_images
+from .common import Evidence, ImportOptions, find_images_dir, finish, probe_size, sorted_images
 
-__all__ = ["import_dtu", "decompose_projection", "CAMERA_FILES"]
+__all__ = ["import_dtu", "decompose_projection", "CAMERA_FILES", "read_cameras", "probe"]
 
 CAMERA_FILES = ("cameras.npz", "cameras_sphere.npz", "cameras_large.npz")
 
@@ -50,6 +50,49 @@ def _index(key: str) -> int:
     return int(re.findall(r"\d+", key)[-1])
 
 
+def read_cameras(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
+    """``cameras.npz`` -> its arrays and the ``world_mat_<i>`` keys in index order."""
+    try:
+        archive = np.load(path, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise IngestError(f"{path}: a single array, not an .npz archive of world_mat_<i> arrays")
+        with archive:
+            data = {k: archive[k] for k in archive.files}
+    except IngestError:
+        raise
+    except Exception as err:  # numpy raises OSError, ValueError, EOFError, BadZipFile, ... on foreign files
+        raise IngestError(f"{path}: cannot read ({type(err).__name__}: {err})") from None
+    keys = sorted((k for k in data if re.fullmatch(r"world_mat_\d+", k)), key=_index)
+    if not keys:
+        raise IngestError(f"{path}: no world_mat_<i> arrays")
+    return data, keys
+
+
+def camera_file(folder: Path) -> Path | None:
+    """The first of :data:`CAMERA_FILES` present that reads (else the first present, else None)."""
+    present = [folder / f for f in CAMERA_FILES if (folder / f).is_file()]
+    for path in present:
+        try:
+            read_cameras(path)
+            return path
+        except IngestError:
+            continue
+    return present[0] if present else None
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for DTU / IDR in ``folder``: a readable camera archive and as many images."""
+    path = camera_file(folder)
+    if path is None:
+        return None
+    _, keys = read_cameras(path)
+    images = find_images_dir(folder, ImportOptions(), ("image", "images", "rgb"), "DTU")
+    n = len(sorted_images(images))
+    if n != len(keys):
+        raise IngestError(f"{path}: {len(keys)} cameras but {n} images in {images}")
+    return Evidence("dtu", n, (str(path), str(images)))
+
+
 def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: ImportOptions | None = None,
                overwrite: bool = False) -> tuple:
     options = options or ImportOptions()
@@ -59,19 +102,12 @@ def import_dtu(source: str | os.PathLike, out: str | os.PathLike, options: Impor
         path, root = source, source.parent
     else:
         root = source
-        path = next((root / f for f in CAMERA_FILES if (root / f).is_file()), None)
+        path = camera_file(root)
         if path is None:
             raise IngestError(f"{root}: no cameras.npz (DTU/IDR format)")
     report = IngestReport(source=str(path), format="dtu")
     with report.stage("read"):
-        try:
-            data = dict(np.load(path))
-        except (OSError, ValueError, EOFError) as err:
-            raise IngestError(f"{path}: cannot read ({err})") from None
-        keys = sorted((k for k in data if k.startswith("world_mat_") and not k.startswith("world_mat_inv")),
-                      key=_index)
-        if not keys:
-            raise IngestError(f"{path}: no world_mat_<i> arrays")
+        data, keys = read_cameras(path)
         folder = find_images_dir(root, options, ("image", "images", "rgb"), "DTU")
         images = sorted_images(folder)
         if len(images) != len(keys):

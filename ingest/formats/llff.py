@@ -10,6 +10,7 @@ points, so they become near/far directly.
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +21,9 @@ from ..convert import c2w_opengl_from_llff, w2c_from_c2w_opengl
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, finish, probe_size, sorted_images
+from .common import Evidence, ImportOptions, finish, probe_size, sorted_images
 
-__all__ = ["import_llff", "read_poses_bounds"]
+__all__ = ["import_llff", "read_poses_bounds", "probe"]
 
 IMAGE_FOLDERS = ("images", "images_2", "images_4", "images_8")
 
@@ -30,16 +31,33 @@ IMAGE_FOLDERS = ("images", "images_2", "images_4", "images_8")
 def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-> c2w OpenGL ``(N, 4, 4)``, hwf ``(N, 3)`` (original H, W, focal), bounds ``(N, 2)``."""
     try:
-        data = np.load(path)
-    except (OSError, ValueError) as err:
-        raise IngestError(f"{path}: cannot read ({err})") from None
+        # mmap: a corrupt header claiming a huge shape fails here instead of allocating it
+        data = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # a .npz magic opens as a zip
+        raise IngestError(f"{path}: cannot read ({type(err).__name__}: {err})") from None
+    if not isinstance(data, np.ndarray):  # an .npz archive under the .npy name
+        raise IngestError(f"{path}: not a .npy array (an archive?); expected LLFF's (N, 17) poses_bounds")
     if data.ndim != 2 or data.shape[1] != 17 or data.shape[0] == 0:
         raise IngestError(f"{path}: expected an (N, 17) array with N >= 1, got shape {data.shape}")
-    if not np.issubdtype(data.dtype, np.number) or not np.all(np.isfinite(data)):
+    if data.dtype.kind not in "fiu" or not np.all(np.isfinite(data)):
         raise IngestError(f"{path}: holds NaN, inf or non-numbers; re-export the LLFF poses")
+    data = np.array(data, dtype=np.float64)
     blocks = data[:, :15].reshape(-1, 3, 5)
+    if np.any(blocks[:, :, 4] <= 0):
+        raise IngestError(f"{path}: image height, width and focal (column 5 of each 3x5 block) must be positive")
     c2w = np.stack([c2w_opengl_from_llff(b[:, :4]) for b in blocks])
     return c2w, blocks[:, :, 4], data[:, 15:17]
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for LLFF in ``folder``: a readable poses_bounds.npy and an image folder holding
+    as many images as it has cameras (None without poses_bounds.npy)."""
+    path = folder / "poses_bounds.npy"
+    if not path.is_file():
+        return None
+    c2w, _, _ = read_poses_bounds(path)
+    images, _ = _pick_folder(folder, len(c2w), ImportOptions())
+    return Evidence("llff", len(c2w), (str(path), str(images)))
 
 
 def _pick_folder(root: Path, n: int, options: ImportOptions) -> tuple[Path, list[Path]]:

@@ -20,24 +20,40 @@ from ..errors import IngestError
 from ..nearfar import near_far_from_depths, point_depths
 from ..report import IngestReport
 from ..writer import PosedImage
-from .common import ImportOptions, finish, probe_size
+from .common import Evidence, ImportOptions, finish, probe_size
 
-__all__ = ["import_middlebury", "read_par", "read_bounding_box", "find_par"]
+__all__ = ["import_middlebury", "read_par", "read_bounding_box", "find_par", "probe"]
 
 
 def find_par(folder: Path) -> Path:
+    """The folder's ``*_par.txt``; with several, the one that parses with the most images present
+    (a stray or broken second file is passed over)."""
     pars = sorted(folder.glob("*_par.txt"))
     if not pars:
         raise IngestError(f"{folder}: no *_par.txt camera file (Middlebury format)")
-    if len(pars) > 1:
-        raise IngestError(f"{folder}: several *_par.txt files ({', '.join(p.name for p in pars)}); "
-                          "keep one per folder")
-    return pars[0]
+    if len(pars) == 1:
+        return pars[0]
+    scored = []
+    for par in pars:
+        try:
+            scored.append((sum((folder / name).is_file() for name, _, _ in read_par(par)), par))
+        except IngestError:
+            continue
+    best = max((n for n, _ in scored), default=0)
+    winners = [par for n, par in scored if n == best and n > 0]
+    if len(winners) != 1:
+        raise IngestError(f"{folder}: several *_par.txt files ({', '.join(p.name for p in pars)}) and "
+                          f"{'none' if not winners else 'more than one'} poses images here; keep one per folder")
+    return winners[0]
 
 
 def read_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """``*_par.txt`` -> ``[(image name, K (3, 3), w2c (4, 4))]``."""
-    lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip()]
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise IngestError(f"{path}: not a text file (Middlebury cameras are one text line per image)") from None
+    lines = [ln.split() for ln in text.splitlines() if ln.strip()]
     if lines and len(lines[0]) == 1:
         lines = lines[1:]  # the first line holds the number of images
     out = []
@@ -49,6 +65,8 @@ def read_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
             values = np.array([float(v) for v in tokens[1:]])
         except ValueError:
             raise IngestError(f"{path}: camera line {k} holds a non-number") from None
+        if not np.all(np.isfinite(values)):
+            raise IngestError(f"{path}: camera line {k} holds NaN or inf")
         K = values[:9].reshape(3, 3)
         R = values[9:18].reshape(3, 3)
         if np.abs(R @ R.T - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
@@ -57,6 +75,18 @@ def read_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     if not out:
         raise IngestError(f"{path}: no camera lines")
     return out
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for Middlebury in ``folder``: one parseable ``*_par.txt`` whose images exist."""
+    if not any(folder.glob("*_par.txt")):
+        return None
+    par = find_par(folder)
+    cameras = read_par(par)
+    present = sum((folder / name).is_file() for name, _, _ in cameras)
+    if not present:
+        raise IngestError(f"{par}: none of its {len(cameras)} images exist beside it")
+    return Evidence("middlebury", present, (str(par),))
 
 
 _TRIPLE = re.compile(r"\(\s*([-+0-9.eE]+)\s+([-+0-9.eE]+)\s+([-+0-9.eE]+)\s*\)")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,9 @@ from pointweave.scene import Scene, SceneError, validate_pose
 from ..errors import IngestError
 from ..report import IngestReport
 from ..writer import PosedImage, write_scene
-from .common import ImportOptions
+from .common import Evidence, ImportOptions
 
-__all__ = ["import_re10k", "read_index", "load_example", "example_to_posed"]
+__all__ = ["import_re10k", "read_index", "load_example", "example_to_posed", "probe", "looks_like_torch_file"]
 
 
 def read_index(folder: Path) -> dict[str, Path]:
@@ -37,13 +38,46 @@ def read_index(folder: Path) -> dict[str, Path]:
             index = json.loads(index_file.read_text())
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise IngestError(f"{index_file}: not valid JSON ({err})") from None
-        if not isinstance(index, dict):
-            raise IngestError(f"{index_file}: must map scene keys to chunk files")
+        if not isinstance(index, dict) or not all(isinstance(v, str) and v for v in index.values()):
+            raise IngestError(f"{index_file}: must map scene keys to chunk file names")
         return {str(k): folder / v for k, v in index.items()}
+    chunks = [c for c in sorted(folder.glob("*.torch")) if looks_like_torch_file(c)]
+    if not chunks:
+        raise IngestError(f"{folder}: no index.json and no readable .torch chunks (RealEstate10K format)")
+    return {str(ex.get("key")): chunk for chunk in chunks for ex in _load_chunk(chunk) if isinstance(ex, dict)}
+
+
+def looks_like_torch_file(path: Path) -> bool:
+    """A ``torch.save`` file: a zip archive with a ``data.pkl`` (or a legacy pickle), by its bytes."""
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                return any(name.endswith("data.pkl") for name in archive.namelist())
+        with open(path, "rb") as f:
+            return f.read(2) == b"\x80\x02"
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for RealEstate10K in ``folder``: ``.torch`` chunks that are torch files (and,
+    with an ``index.json``, the scenes it lists whose chunk is one). The chunks are not unpickled."""
     chunks = sorted(folder.glob("*.torch"))
     if not chunks:
-        raise IngestError(f"{folder}: no index.json and no .torch chunks (RealEstate10K format)")
-    return {ex["key"]: chunk for chunk in chunks for ex in _load_chunk(chunk)}
+        return None
+    readable = {c for c in chunks if c.is_file() and looks_like_torch_file(c)}
+    if (folder / "index.json").is_file():
+        index = read_index(folder)
+        scenes = sum(chunk in readable for chunk in index.values())
+        if not scenes:
+            first = next(iter(index.values()), folder / "index.json")
+            raise IngestError(f"{first}: {'missing or ' if not first.is_file() else ''}not a torch file (none of "
+                              f"the {len(index)} scenes in index.json has a readable chunk)")
+    else:
+        scenes = len(readable)
+        if not scenes:
+            raise IngestError(f"{chunks[0]}: not a torch file (RealEstate10K chunks are torch.save archives)")
+    return Evidence("re10k", scenes, tuple(str(c) for c in sorted(readable)[:3]))
 
 
 def _load_chunk(path: Path) -> list[dict]:
@@ -61,7 +95,7 @@ def _load_chunk(path: Path) -> list[dict]:
 
 def load_example(chunk: Path, key: str) -> dict:
     for example in _load_chunk(chunk):
-        if example.get("key") == key:
+        if isinstance(example, dict) and example.get("key") == key:
             return example
     raise IngestError(f"{chunk}: scene {key!r} not in this chunk (index.json is stale)")
 

@@ -22,9 +22,9 @@ from ..errors import IngestError
 from ..report import IngestReport
 from ..undistort import camera_from_opencv, pinhole_K, undistort_image, undistorted_camera
 from ..writer import PosedImage
-from .common import ImportOptions, finish, probe_size
+from .common import Evidence, ImportOptions, finish, probe_size
 
-__all__ = ["import_transforms_json", "find_transforms", "frame_camera"]
+__all__ = ["import_transforms_json", "find_transforms", "frame_camera", "probe"]
 
 _DISTORTION = ("k1", "k2", "k3", "k4", "p1", "p2")
 
@@ -85,6 +85,54 @@ def frame_camera(meta: dict, frame: dict, width: int, height: int, where: str):
                               fisheye=fisheye, **dist)
 
 
+def read_frames(path: Path) -> tuple[dict, list[dict]]:
+    """The file's top-level object and its frames, each checked for ``file_path`` (a string), a
+    finite 4x4 / 3x4 ``transform_matrix`` and a focal length (the file's or the frame's)."""
+    try:
+        meta = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise IngestError(f"{path}: not valid JSON ({err})") from None
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror or err})") from None
+    if not isinstance(meta, dict):
+        raise IngestError(f"{path}: must hold a JSON object with a 'frames' list, got {type(meta).__name__}")
+    frames = meta.get("frames")
+    if not isinstance(frames, list) or not frames:
+        raise IngestError(f"{path}: no 'frames' list")
+    for k, frame in enumerate(frames):
+        where = f"{path}: frame {k}"
+        if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
+            raise IngestError(f"{where}: needs 'file_path' and 'transform_matrix'")
+        if not isinstance(frame["file_path"], str) or not frame["file_path"]:
+            raise IngestError(f"{where}: 'file_path' must be a path string, got {frame['file_path']!r}")
+        try:
+            c2w = np.array(frame["transform_matrix"], dtype=np.float64)
+        except (TypeError, ValueError):
+            c2w = np.zeros(0)
+        if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
+            raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix")
+        if all(frame.get(key, meta.get(key)) is None for key in ("fl_x", "camera_angle_x")):
+            raise IngestError(f"{where}: no focal length (fl_x or camera_angle_x)")
+    return meta, frames
+
+
+def probe(folder: Path) -> Evidence | None:
+    """The evidence for transforms.json in ``folder`` (None when there is no such file)."""
+    names = ("transforms.json", "transforms_train.json", "transforms_val.json", "transforms_test.json")
+    if not any((folder / n).is_file() for n in names):
+        return None
+    files = find_transforms(folder)
+    present = listed = 0
+    for path in files:
+        _, frames = read_frames(path)
+        listed += len(frames)
+        for k, frame in enumerate(frames):
+            present += _resolve_image(path.parent, frame["file_path"], f"{path}: frame {k}").is_file()
+    if not present:
+        raise IngestError(f"{files[0]}: none of the {listed} listed images exist")
+    return Evidence("transforms_json", present, tuple(str(p) for p in files))
+
+
 def import_transforms_json(source: str | os.PathLike, out: str | os.PathLike,
                            options: ImportOptions | None = None, overwrite: bool = False) -> tuple:
     options = options or ImportOptions()
@@ -96,34 +144,24 @@ def import_transforms_json(source: str | os.PathLike, out: str | os.PathLike,
     distorted = 0
     with report.stage("read"):
         for path in files:
-            try:
-                meta = json.loads(path.read_text())
-            except (UnicodeDecodeError, json.JSONDecodeError) as err:
-                raise IngestError(f"{path}: not valid JSON ({err})") from None
-            frames = meta.get("frames")
-            if not isinstance(frames, list) or not frames:
-                raise IngestError(f"{path}: no 'frames' list")
+            meta, frames = read_frames(path)
             report.images_found += len(frames)
             for k, frame in enumerate(frames):
                 where = f"{path}: frame {k}"
-                if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
-                    raise IngestError(f"{where}: needs 'file_path' and 'transform_matrix'")
                 image_path = _resolve_image(path.parent, frame["file_path"], where)
                 if not image_path.is_file():
                     report.skip(image_path, f"listed in {path.name} but missing")
                     continue
-                try:
-                    c2w = np.array(frame["transform_matrix"], dtype=np.float64)
-                except (TypeError, ValueError):
-                    raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix") from None
-                if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
-                    raise IngestError(f"{where}: transform_matrix must be a finite 4x4 matrix")
-                w2c = w2c_from_c2w_opengl(c2w)
+                w2c = w2c_from_c2w_opengl(np.array(frame["transform_matrix"], dtype=np.float64))
                 size = probe_size(image_path, report)
                 if size is None:
                     continue
                 h, w = size
-                camera = frame_camera(meta, frame, w, h, where)
+                try:
+                    camera = frame_camera(meta, frame, w, h, where)
+                except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+                    raise IngestError(f"{where}: intrinsics (fl_x, camera_angle_x, cx, cy, w, h, k1...) must "
+                                      "be numbers") from None
                 pinhole = undistorted_camera(camera)
                 if pinhole is not camera:
                     distorted += 1

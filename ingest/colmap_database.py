@@ -1,0 +1,93 @@
+"""A COLMAP project with ``database.db`` but no sparse model: map it here (pycolmap), keep its features.
+
+The database is copied into the work folder first (the user's project is never written to). Its
+matches are used as they are when it has verified pairs, else its features are matched here; then
+the same mapping, retries and finish as a photo folder (:mod:`ingest.photos`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+import pycolmap
+
+from pointweave.atomic import check_output
+
+from .errors import IngestError
+from .photos import SfMConfig, _match, _Prepared, choose_matching, finish_sfm, map_with_retries, natural_sorted
+from .report import IngestReport
+from .signals import restore_signal_handlers
+
+__all__ = ["map_database"]
+
+
+def _prepared_from(db: Path, root: Path) -> tuple[list[_Prepared], list[Path]]:
+    database = pycolmap.Database.open(db)
+    try:
+        cameras = {c.camera_id: c for c in database.read_all_cameras()}
+        images = database.read_all_images()
+    finally:
+        database.close()
+    by_path = {root / img.name: img for img in images}
+    prepared, missing = [], []
+    for path in natural_sorted(by_path):
+        img = by_path[path]
+        if not path.is_file():
+            missing.append(path)
+            continue
+        camera = cameras[img.camera_id]
+        prepared.append(_Prepared(path, img.name, img.name, camera.width, camera.height, 1.0, None))
+    return prepared, missing
+
+
+def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, config: SfMConfig | None,
+                 overwrite: bool = False):
+    """``folder``'s COLMAP ``db`` with its images under ``root`` -> Scene ``out`` (see module docstring)."""
+    from .formats.colmap_model import database_images
+
+    config = config or SfMConfig()
+    out = check_output(out, overwrite)
+    names, keypoints, pairs = database_images(db)
+    if not keypoints:
+        raise IngestError(f"{db}: the COLMAP database holds no features; ingest the photos instead")
+    report = IngestReport(source=str(db), format="colmap")
+    report.images_found = len(names)
+    report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
+    previous = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 0 if config.verbose else 2
+    try:
+        with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
+            work = Path(tmp)
+            work_db = work / "database.db"
+            shutil.copy2(db, work_db)
+            prepared, missing = _prepared_from(work_db, root)
+            if missing:
+                raise IngestError(f"{db}: {len(missing)} of the database's {len(names)} images are missing under "
+                                  f"{root} (first: {missing[0].name}); pass --images SUBDIR")
+            if len(prepared) < 2:
+                raise IngestError(f"{db}: holds {len(prepared)} image(s); SfM needs at least 2")
+            mode = choose_matching([p.source for p in prepared], config)
+            features_db = work / "features.db"  # the wide-baseline pass matches again from here
+            shutil.copy2(work_db, features_db)
+            database = pycolmap.Database.open(features_db)
+            try:
+                database.clear_matches()
+                database.clear_two_view_geometries()
+            finally:
+                database.close()
+            report.details["database_pairs"] = pairs
+            if pairs:
+                report.details["matching"] = "database"
+            else:
+                with report.stage("match"):
+                    _match(work_db, work, prepared, mode, config, report)
+            best = map_with_retries(work_db, features_db, root, work, prepared, mode, config, report)
+            return finish_sfm(best, prepared, root, work, out, config, overwrite, report, str(folder),
+                              report.details.get("matching", mode))
+    finally:
+        pycolmap.logging.minloglevel = previous
+        restore_signal_handlers()
