@@ -10,20 +10,21 @@ HELP = "Adapt the model to one posed scene (leave-one-out fine-tuning for N seco
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments
+    from pipelines.cli.model_args import add_model_arguments, number_in
     from pipelines.sizes import size_type
     from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig
 
     d = AdaptConfig()
     parser.add_argument("scene", help="a Scene folder (or a dataset folder `pointweave ingest` can import)")
     parser.add_argument("-o", "--out", required=True, help="the adapted checkpoint (.pt)")
-    parser.add_argument("--seconds", type=float, default=d.seconds, help="time budget (default %(default)s s)")
+    parser.add_argument("--seconds", type=number_in(float, 0, 86400, low_open=True), default=d.seconds,
+                        help="time budget (default %(default)s s)")
     parser.add_argument("--params", choices=list(PARAM_GROUPS), default=d.params,
                         help="what to fine-tune (default: %(default)s)")
-    parser.add_argument("--lr", type=float, default=d.lr)
+    parser.add_argument("--lr", type=number_in(float, 0, 1, low_open=True), default=d.lr)
     parser.add_argument("--size", type=size_type(), default=d.size, metavar="WxH", help="training crop size")
     parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
-    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    parser.add_argument("--max-steps", type=number_in(int, 1, 10**9), default=None, help="stop after this many steps")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     add_model_arguments(parser, point_budget=False, k_min=False)
 

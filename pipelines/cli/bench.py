@@ -24,6 +24,7 @@ labelled) and OUT/growth.png, and prints the settings table.
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.cli.model_args import number_in, seed_type
     from pipelines.evaluation.bench import CLOCKS
     from pointweave.model.budget import BUDGET_SETTINGS
 
@@ -32,30 +33,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("inputs", nargs="*", metavar="SCENES",
                         help="Scene folders, or dataset folders `pointweave ingest` can import")
     parser.add_argument("-o", "--out", default=None, help="output folder: bench.json, pareto.png, growth.png")
-    parser.add_argument("--sizes", type=int, nargs="+", default=None, metavar="S",
+    parser.add_argument("--sizes", type=number_in(int, 16, 8192), nargs="+", default=None, metavar="S",
                         help="square output sizes (default 128 256 512); context views are encoded at that size")
-    parser.add_argument("--K", type=int, nargs="+", default=None, dest="Ks",
+    parser.add_argument("--K", type=number_in(int, 1, 512), nargs="+", default=None, dest="Ks",
                         help="candidate points per ray (default 1 2 5 10 20 40)")
     parser.add_argument("--budgets", nargs="+", default=None, choices=list(BUDGET_SETTINGS),
                         help="point budgets (default: all): stride4 = every point, stride8 = every other per axis "
                              "(M/4), merge = drop cross-view duplicates, merge+conf = also low-confidence points")
     parser.add_argument("--presets", nargs="+", default=None, help="model presets (default cpu paper)")
-    parser.add_argument("--repeats", type=int, default=None, help="timed renders per setting, median (default 3)")
-    parser.add_argument("--triplets", type=int, default=None,
+    parser.add_argument("--repeats", type=number_in(int, 1, 10**4), default=None,
+                        help="timed renders per setting, median (default 3)")
+    parser.add_argument("--triplets", type=number_in(int, 1, 10**4), default=None,
                         help="triplets per scene for PSNR/SSIM (default 2; the first is also timed)")
-    parser.add_argument("--gap", type=int, default=2, help="triplet context views i and i+gap (default 2)")
+    parser.add_argument("--gap", type=number_in(int, 1, 1000), default=2,
+                        help="triplet context views i and i+gap (default 2)")
     parser.add_argument("--clock", choices=list(CLOCKS), default="wall",
                         help="wall time (default) or process CPU time (steadier on a busy machine; use 1 thread)")
     parser.add_argument("--no-growth", action="store_true", help="skip the cost-growth sweeps")
     parser.add_argument("--quick", action="store_true", help="a seconds-long grid (64², K 5 20, cpu, 1 repeat)")
-    parser.add_argument("--budget-ms", type=float, default=None, metavar="MS",
+    parser.add_argument("--budget-ms", type=number_in(float, 0, 1e7, low_open=True), default=None, metavar="MS",
                         help="print the most accurate setting whose render time per frame is <= MS")
     parser.add_argument("--from", dest="from_json", default=None, metavar="BENCH_JSON",
                         help="with --budget-ms: choose from a previous bench.json instead of measuring")
     parser.add_argument("--checkpoint", default=None,
                         help="weights for the preset they were trained for (default: the shipped weights)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of untrained presets' random weights")
+    parser.add_argument("--seed", type=seed_type, default=0, help="seed of untrained presets' random weights")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -13,7 +13,7 @@ HELP = "Evaluate PSNR/SSIM/LPIPS of the model and the baselines on scenes (Scene
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments
+    from pipelines.cli.model_args import add_model_arguments, number_in
     from pipelines.evaluation.evaluate import METHODS
     from pipelines.sizes import size_type
 
@@ -21,17 +21,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, help="output folder: summary.json, CSVs, grids/")
     parser.add_argument("--index", default=None,
                         help="RealEstate10K-style index JSON {key: {context: [...], target: [...]}} (one input)")
-    parser.add_argument("--gap", type=int, default=2,
+    parser.add_argument("--gap", type=number_in(int, 1, 1000), default=2,
                         help="built-in index: views i and i+gap as context, the views between as targets")
-    parser.add_argument("--max-entries", type=int, default=10, help="built-in index: entries per scene")
-    parser.add_argument("--step", type=int, default=None,
+    parser.add_argument("--max-entries", type=number_in(int, 1, 10**6), default=10,
+                        help="built-in index: entries per scene")
+    parser.add_argument("--step", type=number_in(int, 1, 10**9), default=None,
                         help="built-in index: first-view step between entries (default: spread over the scene)")
     parser.add_argument("--size", type=size_type(), default=(256, 256), metavar="WxH", help="evaluation size")
-    parser.add_argument("--K", type=int, default=None, help="candidate points per ray (default: the preset's)")
+    parser.add_argument("--K", type=number_in(int, 1, 512), default=None,
+                        help="candidate points per ray (default: the preset's)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--no-normalize", action="store_true", help="skip LagerNVS normalization (ablation)")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
-    parser.add_argument("--grids", type=int, default=4, help="PNG grids per scene (target | render | error)")
+    parser.add_argument("--grids", type=number_in(int, 0, 1000), default=4,
+                        help="PNG grids per scene (target | render | error)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     add_model_arguments(parser)
 

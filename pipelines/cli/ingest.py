@@ -20,20 +20,34 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def min_registered_type(text: str) -> int | float:
+    """``--min-registered``: a fraction of the photos (``0.8``) or a count (``20``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if value != value or value <= 0 or (value > 1 and not value.is_integer()) or value > 10**6:
+        raise argparse.ArgumentTypeError(f"must be a fraction in (0, 1] (e.g. 0.8) or a count >= 1 (e.g. 20), "
+                                         f"got {text!r}")
+    return int(value) if value > 1 or "." not in text else value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ingest.detect import FORMATS
+    from pipelines.cli.model_args import number_in, seed_type
 
     parser.add_argument("source", help="folder of photos, a video file, or a dataset folder/file")
     parser.add_argument("-o", "--output", required=True, help="Scene folder to write")
     parser.add_argument("--format", choices=FORMATS, default=None, help="input kind (default: detected)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    parser.add_argument("--resolution", type=int, default=None,
+    parser.add_argument("--resolution", type=number_in(int, 16, 16384), default=None,
                         help="long side of the written images (default: 1024 for photos/video, source "
                              "size for datasets)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     sfm = parser.add_argument_group("photos and video (structure from motion)")
-    sfm.add_argument("--max-image-size", type=int, default=1600, help="long side for SfM (default 1600)")
+    sfm.add_argument("--max-image-size", type=number_in(int, 64, 16384), default=1600,
+                     help="long side for SfM (default 1600)")
     sfm.add_argument("--matching", choices=("auto", "exhaustive", "sequential"), default="auto",
                      help="auto: exhaustive up to 60 photos, sequential for videos and numbered frames")
     sfm.add_argument("--camera-model", default="SIMPLE_RADIAL",
@@ -43,13 +57,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sfm.add_argument("--camera-per-image", action="store_true", help="never share intrinsics between photos")
     sfm.add_argument("--fixed-principal-point", action="store_true",
                      help="never refine the principal point (default: refined for cameras shared by >= 30 photos)")
-    sfm.add_argument("--seed", type=int, default=0)
+    sfm.add_argument("--seed", type=seed_type, default=0)
+    sfm.add_argument("--min-registered", type=min_registered_type, default=2, metavar="FRACTION|COUNT",
+                     help="fail unless SfM poses this many photos: a fraction (0.8) or a count (20); default 2")
     sfm.add_argument("--verbose-colmap", action="store_true", help="show COLMAP's own log")
     vid = parser.add_argument_group("video")
-    vid.add_argument("--max-frames", type=int, default=60, help="keep at most this many frames (default 60)")
-    vid.add_argument("--blur-fraction", type=float, default=0.5,
+    vid.add_argument("--max-frames", type=number_in(int, 2, 100_000), default=60,
+                     help="keep at most this many frames (default 60)")
+    vid.add_argument("--blur-fraction", type=number_in(float, 0, 1), default=0.5,
                      help="drop frames less sharp than this fraction of the median (default 0.5)")
-    vid.add_argument("--frame-stride", type=int, default=1, help="consider every k-th frame")
+    vid.add_argument("--frame-stride", type=number_in(int, 1, 10_000), default=1, help="consider every k-th frame")
     data = parser.add_argument_group("datasets")
     data.add_argument("--images", default=None, help="image sub-folder to use (e.g. images_4)")
     data.add_argument("--scene", default=None, help="RealEstate10K: scene key to import (default: all)")
@@ -64,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     progress = not args.quiet
     sfm = SfMConfig(max_image_size=args.max_image_size, matching=args.matching, camera_model=args.camera_model,
                     intrinsics=args.intrinsics, camera_per_image=args.camera_per_image, seed=args.seed,
+                    min_registered=args.min_registered,
                     **({"principal_point_min_images": 0} if args.fixed_principal_point else {}),
                     progress=progress, verbose=args.verbose_colmap,
                     **({"working_size": args.resolution} if args.resolution else {}))

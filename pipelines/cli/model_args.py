@@ -42,7 +42,13 @@ def number_in(kind, low=None, high=None, low_open: bool = False):
         return value
 
     parse.__name__ = kind.__name__  # argparse's "invalid int value" wording
+    # the range, for the test that walks every option of every command (tests/test_cli_option_walk.py)
+    parse.kind, parse.low, parse.high, parse.low_open = kind, low, high, low_open
     return parse
+
+
+# Seeds: what numpy and torch accept everywhere.
+seed_type = number_in(int, 0, 2**32 - 1)
 
 
 def budget_type(text: str) -> str:
@@ -66,7 +72,7 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
                        help="weights from `pointweave train` (default: pointweave/weights/<preset>.pt when shipped)")
     group.add_argument("--untrained", action="store_true",
                        help="no trained weights yet: run with seeded random weights (plumbing check only)")
-    group.add_argument("--seed", type=int, default=0, help="seed of the --untrained random weights")
+    group.add_argument("--seed", type=seed_type, default=0, help="seed of the --untrained random weights")
     group.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     if k_min:
         group.add_argument("--k-min", type=number_in(int, 0, 512), default=None, metavar="N",

@@ -21,27 +21,29 @@ HELP = "Train a PointWeave preset (procedural data, a sample pool, or Scene fold
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.cli.model_args import number_in, seed_type
     from pipelines.sizes import size_type
     from pipelines.training.train import TrainConfig
 
     d = TrainConfig()
     parser.add_argument("--preset", default=d.preset, help="model preset (default: %(default)s)")
     parser.add_argument("-o", "--out", default=d.out_dir, help="run folder: checkpoints, logs, validation PNGs")
-    parser.add_argument("--steps", type=int, default=d.steps, help="total optimizer steps")
-    parser.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch (split over ranks)")
+    parser.add_argument("--steps", type=number_in(int, 1, 10**9), default=d.steps, help="total optimizer steps")
+    parser.add_argument("--batch-size", type=number_in(int, 1, 4096), default=d.batch_size,
+                        help="global batch (split over ranks)")
     parser.add_argument("--size", type=size_type(), default=d.image_size, help="training image size WxH")
-    parser.add_argument("--context", type=int, default=d.num_context, help="context views per sample")
-    parser.add_argument("--targets", type=int, default=d.num_targets, help="target views per sample")
-    parser.add_argument("--lr-renderer", type=float, default=d.lr_renderer)
-    parser.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
-    parser.add_argument("--warmup", type=int, default=d.warmup_steps)
-    parser.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    parser.add_argument("--context", type=number_in(int, 2, 8), default=d.num_context, help="context views per sample")
+    parser.add_argument("--targets", type=number_in(int, 1, 64), default=d.num_targets, help="target views per sample")
+    parser.add_argument("--lr-renderer", type=number_in(float, 0, 1, low_open=True), default=d.lr_renderer)
+    parser.add_argument("--lr-backbone", type=number_in(float, 0, 1), default=d.lr_backbone)
+    parser.add_argument("--warmup", type=number_in(int, 0, 10**9), default=d.warmup_steps)
+    parser.add_argument("--grad-clip", type=number_in(float, 0, 1e6, low_open=True), default=d.grad_clip)
     parser.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    parser.add_argument("--perceptual-weight", type=float, default=d.perceptual_weight)
-    parser.add_argument("--depth-weight", type=float, default=d.depth_weight,
+    parser.add_argument("--perceptual-weight", type=number_in(float, 0, 1000), default=d.perceptual_weight)
+    parser.add_argument("--depth-weight", type=number_in(float, 0, 1000), default=d.depth_weight,
                         help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
-    parser.add_argument("--exposure-sigma", type=float, default=None,
+    parser.add_argument("--exposure-sigma", type=number_in(float, 0, 5), default=None,
                         help="procedural data: log-gain std of the exposure drift between views (default: the "
                              "generator's 0.15; lower = less unpredictable target brightness)")
     parser.add_argument("--pool", default=None, help="train on a pre-generated sample pool folder")
@@ -50,18 +52,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mix real posed Scenes into the procedural data: Scene folders, or folders of Scene "
                              "folders (those with >= 4 views); views are put in a spatial order, items get a "
                              "consistent photometric jitter and a horizontal flip (pipelines.training.data_mix)")
-    parser.add_argument("--real-fraction", type=float, default=0.5,
+    parser.add_argument("--real-fraction", type=number_in(float, 0, 1), default=0.5,
                         help="with --real-scenes: probability that an item is real (default: %(default)s)")
-    parser.add_argument("--real-gap", type=int, nargs=2, default=(2, 5), metavar=("MIN", "MAX"),
+    parser.add_argument("--real-gap", type=number_in(int, 1, 1000), nargs=2, default=(2, 5), metavar=("MIN", "MAX"),
                         help="with --real-scenes: context views span this many steps of the view order")
-    parser.add_argument("--real-flip", type=float, default=0.5, help="with --real-scenes: flip probability")
-    parser.add_argument("--workers", type=int, default=d.num_workers, help="data-loader workers (single-threaded)")
-    parser.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
-    parser.add_argument("--validate-every", type=int, default=d.validate_every)
-    parser.add_argument("--log-every", type=int, default=d.log_every)
+    parser.add_argument("--real-flip", type=number_in(float, 0, 1), default=0.5,
+                        help="with --real-scenes: flip probability")
+    parser.add_argument("--workers", type=number_in(int, 0, 256), default=d.num_workers,
+                        help="data-loader workers (single-threaded)")
+    parser.add_argument("--checkpoint-every", type=number_in(int, 1, 10**9), default=d.checkpoint_every)
+    parser.add_argument("--validate-every", type=number_in(int, 1, 10**9), default=d.validate_every)
+    parser.add_argument("--log-every", type=number_in(int, 1, 10**9), default=d.log_every)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--init-checkpoint", default=None, help="start from these weights (new optimizer)")
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--seed", type=seed_type, default=d.seed)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
 
 

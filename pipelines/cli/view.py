@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from pipelines.cli.model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args
+from pipelines.cli.model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args, number_in
 
 HELP = "Open a browser viewer (viser) of a photo folder, video, Scene or featured PLY: live render, camera paths."
 
@@ -17,14 +17,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--host", default="127.0.0.1",
                        help="address to listen on (default 127.0.0.1: this machine only; 0.0.0.0 shares it on "
                             "the network)")
-    group.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    group.add_argument("--port", type=number_in(int, 1, 65535), default=8080,
+                       help="port (default 8080; the next free one if taken)")
     group.add_argument("-o", "--output-dir", default="out/view",
                        help="where saved camera paths and rendered videos go (default out/view)")
-    group.add_argument("--preview-width", type=int, default=80, help="width of the frames while moving (default 80)")
-    group.add_argument("--render-width", type=int, default=256, help="width of the refined view (default 256)")
-    group.add_argument("--points-shown", type=int, default=30_000, help="featured points drawn (default 30000)")
-    group.add_argument("--K", type=int, default=None, help="candidate points per ray (default: the preset's)")
-    group.add_argument("--memory-budget", type=float, default=1024.0, metavar="MB",
+    group.add_argument("--preview-width", type=number_in(int, 16, 4096), default=80,
+                       help="width of the frames while moving (default 80)")
+    group.add_argument("--render-width", type=number_in(int, 16, 4096), default=256,
+                       help="width of the refined view (default 256)")
+    group.add_argument("--points-shown", type=number_in(int, 0, 10**7), default=30_000,
+                       help="featured points drawn (default 30000)")
+    group.add_argument("--K", type=number_in(int, 1, 512), default=None,
+                       help="candidate points per ray (default: the preset's)")
+    group.add_argument("--memory-budget", type=number_in(float, 16, 2**20), default=1024.0, metavar="MB",
                        help="memory of the encode cache and renders (default 1024 MB)")
     group.add_argument("--quiet", action="store_true", help="no progress messages")
     add_model_arguments(parser)
