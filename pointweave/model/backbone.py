@@ -184,9 +184,21 @@ class AttentionLayer(nn.Module):
                 nn.init.xavier_uniform_(p)
 
     def forward(self, x: Tensor, kv: Tensor, mask: Tensor | None) -> Tensor:
-        """x ``(N, T, F)``, kv ``(N, S, F)``, mask ``(N or 1, T, S)`` additive or None."""
+        """x ``(N, T, F)`` or ``(N, W, T, F)``, kv ``(N, [W,] S, F)``, mask additive, broadcastable to
+        ``(N, [W,] T, S)``, or None. A 4-D call treats W (e.g. the windows) like attention heads."""
         q, k, v = self.q(x), self.k(kv), self.v(kv)
-        msg = F.scaled_dot_product_attention(q, k, v, attn_mask=None if mask is None else mask.to(q.dtype))
+        three_d = q.ndim == 3
+        if three_d:  # 4-D inputs take PyTorch's fused CPU attention; 3-D ones its unfused "math" path, which
+            # materializes T x S scores, and with a mask also spent ~40 % of the encode in isneginf/where/all
+            # (measured at 512², 2 views: transformer 9.4 s -> see scripts/bench_speed.py)
+            q, k, v = q.unsqueeze(1), k.unsqueeze(1), v.unsqueeze(1)
+            mask = None if mask is None else mask.unsqueeze(-3)
+        if mask is not None:  # a 4-D mask too: with a 3-D one SDPA falls back to the math path
+            mask = mask.to(q.dtype)
+            mask = mask.reshape((1,) * (4 - mask.ndim) + tuple(mask.shape))
+        msg = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        if three_d:
+            msg = msg.squeeze(1)
         msg = self.norm1(self.merge(msg))
         if self.ffn is not None:
             msg = self.norm2(self.ffn(torch.cat([x, msg], dim=-1)))
@@ -219,7 +231,22 @@ class MultiViewTransformer(nn.Module):
         return x.reshape(N, h, w, C)
 
     def _shift_mask(self, h: int, w: int, s: int, device) -> Tensor:
-        """Swin's mask for cyclically shifted windows: ``(s*s, T, T)``, −100 across regions."""
+        """Swin's mask for cyclically shifted windows: ``(s*s, T, T)``, −100 across regions.
+
+        A function of the sizes only, so the last one is kept when small (≤ 64 MB: 256² context views
+        give 16 MB): a fly-through encodes many context sets at one size. Building it (a T x T
+        comparison per window) took 0.6 s of a 2-view 512² encode on the CPU, whose mask (268 MB)
+        is rebuilt each time rather than held.
+        """
+        key = (h, w, s, str(device))
+        cached = getattr(self, "_mask_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        mask = self._build_shift_mask(h, w, s, device)
+        self._mask_cache = (key, mask) if mask.numel() * mask.element_size() <= 64 << 20 else None
+        return mask
+
+    def _build_shift_mask(self, h: int, w: int, s: int, device) -> Tensor:
         wh, ww = h // s, w // s
         sh, sw = wh // 2, ww // 2
         img = torch.zeros(h, w, device=device)
@@ -250,16 +277,14 @@ class MultiViewTransformer(nn.Module):
                 x = torch.roll(x, shifts=(-sh, -sw), dims=(2, 3))
             win = self._partition(x.reshape(B * V, h, w, C), s)  # (BV, nW, T, F)
             nW, T = win.shape[1], win.shape[2]
-            mask = shift_mask if shifted else None
-            q = win.reshape(B * V * nW, T, C)
-            m_self = None if mask is None else mask.repeat(B * V, 1, 1)
-            q = sa(q, q, m_self)
+            mask = shift_mask if shifted else None  # (nW, T, T): broadcast over the BV windows' batch
+            q = sa(win, win, mask)  # windows as heads of one 4-D attention
             win = q.reshape(B, V, nW, T, C)
             # cross-attention: each view attends to its neighbour views' same windows, one softmax
             kv = win[bidx, neighbors]  # (B, V, N, nW, T, F)
-            kv = kv.permute(0, 1, 3, 2, 4, 5).reshape(B * V * nW, N * T, C)
-            m_cross = None if mask is None else mask.repeat(1, 1, N).repeat(B * V, 1, 1)
-            out = ca(win.reshape(B * V * nW, T, C), kv, m_cross)
+            kv = kv.permute(0, 1, 3, 2, 4, 5).reshape(B * V, nW, N * T, C)
+            m_cross = None if mask is None else mask.repeat(1, 1, N)
+            out = ca(win.reshape(B * V, nW, T, C), kv, m_cross)
             x = self._merge(out.reshape(B * V, nW, T, C), s, h, w).reshape(B, V, h, w, C)
             if shifted:
                 x = torch.roll(x, shifts=(sh, sw), dims=(2, 3))

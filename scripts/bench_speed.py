@@ -1,0 +1,260 @@
+#!/usr/bin/env python3
+"""Render/encode speed of this tree against another commit's tree, side by side in one run.
+
+    OMP_NUM_THREADS=1 .venv/bin/python scripts/bench_speed.py --base /work/base_b964403 [--rounds 2]
+
+Every measurement runs in a fresh subprocess (``PYTHONPATH`` = the tree, one thread, CPU time
+``time.process_time``: other processes on a loaded machine inflate it far less than wall time),
+alternating base and new, and keeps the minimum per tree over ``--rounds``:
+
+* ``flythrough``: Middlebury templeRing (the cached Scene), 4 context views encoded at 256², 8
+  frames along ``--trajectory interpolate`` at 256², K = 5 and K = 20; per-frame render time and
+  the per-stage shares (``render(timings=...)`` on the same CPU clock);
+* ``frame1080``: one 1920x1080 frame from the same points: CPU time and peak RSS
+  (``ru_maxrss`` of that process, the model and the points included);
+* ``encode512``: encoding 2 context views at 512² and at 1024x768.
+
+Prints one JSON object (also written to ``--out``) and a table. Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SCENE = Path(os.environ.get("POINTWEAVE_BENCH_SCENE", "/work/cache/sets/templeRing"))
+STAGES = ("knn", "attention", "retrieval", "decoder")
+WEIGHTS = REPO / "pointweave" / "weights" / "cpu.pt"
+
+
+# ----------------------------------------------------------------------------- worker (runs in the tree under test)
+def _interpolate():
+    """The trajectory helper, wherever this tree keeps it (pipelines/ was split into rooms)."""
+    import importlib
+
+    for name in ("pipelines.render.trajectories", "pipelines.trajectories"):
+        try:
+            return importlib.import_module(name).interpolate
+        except ImportError:
+            continue
+    raise SystemExit("no pipelines trajectories module in this tree")
+
+
+def _setup(size: tuple[int, int], views: int):
+    import numpy as np
+    import torch
+
+    from ingest.select import select_context
+    from pointweave.pretrained import load_model
+    from pointweave.scene import Scene
+    from pointweave.views import fit_intrinsics, prepare_views
+
+    torch.set_num_threads(1)
+    import pointweave.model.pointweave as pw
+
+    pw.STAGE_CLOCK = time.process_time
+    scene = Scene.load(SCENE, check_images=False)
+    # the same weights in both trees (the shipped ones changed after b964403; timings do not depend on them)
+    model, _ = load_model("cpu", checkpoint=os.environ.get("POINTWEAVE_BENCH_WEIGHTS") or None)
+    context = select_context(scene, views)
+    ctx, _, sim = prepare_views(scene, context, size=size)
+    w2c_all = sim.w2c_to_normalized(torch.from_numpy(scene.w2c_array()))
+    K_all = torch.from_numpy(np.stack([fit_intrinsics(v.K, v.height, v.width, *size) for v in scene.views]))
+    return torch, model, ctx, w2c_all, K_all
+
+
+def _cams(torch, w2c, K, H, W):
+    from pointweave.cameras import Cameras
+
+    return Cameras(K.to(torch.float32).view(1, 1, 3, 3), w2c.to(torch.float32).view(1, 1, 4, 4), H, W)
+
+
+def worker_flythrough(ks: list[int], frames: int) -> dict:
+    torch, model, ctx, w2c_all, K_all = _setup((256, 256), 4)
+    import numpy as np
+
+    n = w2c_all.shape[0]
+    keys = np.unique(np.round(np.linspace(0, n - 1, max(2, min(n, frames // 4 if frames >= 8 else 2)))).astype(int))
+    w2c, K = _interpolate()(w2c_all[keys], K_all[keys], frames)
+    out: dict = {"frames": frames}
+    with torch.inference_mode():
+        t0 = time.process_time()
+        pts = model.encode(ctx)
+        out["encode_s"] = time.process_time() - t0
+        out["points"] = int(pts.num_points)
+        model.render(pts, _cams(torch, w2c[0], K[0], 256, 256), K=max(ks))  # warm-up
+        for k in ks:
+            stages: dict[str, float] = {}
+            t0 = time.process_time()
+            for f in range(frames):
+                model.render(pts, _cams(torch, w2c[f], K[f], 256, 256), K=k, timings=stages)
+            dt = (time.process_time() - t0) / frames
+            out[f"K{k}"] = {"render_ms": dt * 1e3,
+                            "stages_ms": {s: stages.get(s, 0.0) / frames * 1e3 for s in stages}}
+    return out
+
+
+def worker_frame1080() -> dict:
+    torch, model, ctx, w2c_all, K_all = _setup((256, 256), 4)
+    from pointweave.views import fit_intrinsics
+
+    with torch.inference_mode():
+        pts = model.encode(ctx)
+        v = 3
+        import numpy as np
+
+        from pointweave.scene import Scene
+
+        scene = Scene.load(SCENE, check_images=False)
+        Kv = torch.from_numpy(np.asarray(fit_intrinsics(scene.views[v].K, scene.views[v].height,
+                                                        scene.views[v].width, 1080, 1920)))
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        stages: dict[str, float] = {}
+        t0 = time.process_time()
+        img = model.render(pts, _cams(torch, w2c_all[v], Kv, 1080, 1920), timings=stages).image
+        dt = time.process_time() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"render_s": dt, "stages_s": stages, "peak_rss_mb": peak, "rss_before_render_mb": rss0,
+            "shape": list(img.shape)}
+
+
+def worker_encode(repeats: int) -> dict:
+    out = {}
+    for name, size in (("512x512", (512, 512)), ("1024x768", (768, 1024))):
+        torch, model, _, _, _ = _setup(size, 2)
+        from ingest.select import select_context
+        from pointweave.scene import Scene
+        from pointweave.views import prepare_views
+
+        scene = Scene.load(SCENE, check_images=False)
+        ctx, _, _ = prepare_views(scene, select_context(scene, 2), size=size)
+        best = float("inf")
+        with torch.inference_mode():
+            model.encode(ctx)  # warm-up
+            for _ in range(repeats):
+                t0 = time.process_time()
+                model.encode(ctx)
+                best = min(best, time.process_time() - t0)
+        out[name] = {"encode_s": best}
+    return out
+
+
+def run_worker(args) -> int:
+    import pipelines
+    import pointweave
+
+    where = {mod.__name__: str(Path(mod.__file__).parent.parent) for mod in (pointweave, pipelines)}
+    if args.worker == "flythrough":
+        res = worker_flythrough(args.k, args.frames)
+    elif args.worker == "frame1080":
+        res = worker_frame1080()
+    else:
+        res = worker_encode(args.repeats)
+    res["tree"] = where
+    print("RESULT " + json.dumps(res))
+    return 0
+
+
+# ----------------------------------------------------------------------------- driver
+def _spawn(tree: Path, worker: str, extra: list[str]) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               POINTWEAVE_BENCH_WEIGHTS=str(WEIGHTS))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", worker, *extra]
+    proc = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode or not lines:
+        raise SystemExit(f"{worker} in {tree} failed:\n{proc.stderr[-3000:]}")
+    res = json.loads(lines[-1][7:])
+    if Path(res["tree"]["pointweave"]).resolve() != tree.resolve():
+        raise SystemExit(f"{worker}: imported {res['tree']} instead of {tree}")
+    return res
+
+
+def _better(a: dict | None, b: dict, key) -> dict:
+    return b if a is None or key(b) < key(a) else a
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", choices=("flythrough", "frame1080", "encode"), help=argparse.SUPPRESS)
+    ap.add_argument("--base", type=Path, default=Path("/work/base_b964403"))
+    ap.add_argument("--new", type=Path, default=REPO)
+    ap.add_argument("--k", nargs="+", type=int, default=[5, 20])
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--skip", nargs="*", default=[], choices=("flythrough", "frame1080", "encode"))
+    ap.add_argument("--out", type=Path, default=REPO / "out" / "bench" / "bench_speed.json")
+    args = ap.parse_args(argv)
+    if args.worker:
+        return run_worker(args)
+    trees = {"base": args.base, "new": args.new}
+    best: dict[str, dict[str, dict | None]] = {w: {"base": None, "new": None}
+                                               for w in ("flythrough", "frame1080", "encode") if w not in args.skip}
+    keys = {"flythrough": lambda r: r[f"K{args.k[-1]}"]["render_ms"], "frame1080": lambda r: r["render_s"],
+            "encode": lambda r: r["512x512"]["encode_s"]}
+    extra = {"flythrough": ["--k", *map(str, args.k), "--frames", str(args.frames)], "frame1080": [],
+             "encode": ["--repeats", str(args.repeats)]}
+    for rnd in range(args.rounds):
+        for worker in best:
+            for name in (("base", "new") if rnd % 2 == 0 else ("new", "base")):
+                t0 = time.time()
+                res = _spawn(trees[name], worker, extra[worker])
+                print(f"round {rnd} {worker:<10} {name:<4} {time.time() - t0:6.0f} s wall", file=sys.stderr)
+                if worker == "flythrough":  # keep the per-K minimum
+                    prev = best[worker][name]
+                    if prev is not None:
+                        for k in args.k:
+                            if prev[f"K{k}"]["render_ms"] < res[f"K{k}"]["render_ms"]:
+                                res[f"K{k}"] = prev[f"K{k}"]
+                    best[worker][name] = res
+                else:
+                    best[worker][name] = _better(best[worker][name], res, keys[worker])
+    report = {"clock": "process_time, 1 thread", "rounds": args.rounds, "base": str(args.base), "new": str(args.new),
+              "results": best}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(args.out)
+    print(json.dumps(report))
+    _table(report, args.k)
+    return 0
+
+
+def _table(report: dict, ks: list[int]) -> None:
+    res = report["results"]
+    print(f"\n{'measure':<34} {'base':>10} {'new':>10} {'speed-up':>9}")
+    rows = []
+    if "flythrough" in res:
+        b, n = res["flythrough"]["base"], res["flythrough"]["new"]
+        for k in ks:
+            rows.append((f"render ms/frame 256² K={k}", b[f"K{k}"]["render_ms"], n[f"K{k}"]["render_ms"]))
+        for k in ks:
+            for name, r in (("base", b), ("new", n)):
+                st = r[f"K{k}"]["stages_ms"]
+                pix = sum(st.get(s, 0.0) for s in ("knn", "attention", "retrieval"))
+                print(f"  {name} K={k}: per-pixel stages {100 * pix / r[f'K{k}']['render_ms']:.1f} % of render "
+                      + " ".join(f"{s}={v:.1f}ms" for s, v in st.items()))
+        print(f"  K={ks[-1]}/K={ks[0]} ratio: base {b[f'K{ks[-1]}']['render_ms'] / b[f'K{ks[0]}']['render_ms']:.2f}, "
+              f"new {n[f'K{ks[-1]}']['render_ms'] / n[f'K{ks[0]}']['render_ms']:.2f}")
+    if "frame1080" in res:
+        b, n = res["frame1080"]["base"], res["frame1080"]["new"]
+        rows.append(("1920x1080 frame s", b["render_s"], n["render_s"]))
+        print(f"  1080p peak RSS MB: base {b['peak_rss_mb']:.0f}, new {n['peak_rss_mb']:.0f}")
+    if "encode" in res:
+        b, n = res["encode"]["base"], res["encode"]["new"]
+        for size in ("512x512", "1024x768"):
+            rows.append((f"encode 2 views {size} s", b[size]["encode_s"], n[size]["encode_s"]))
+    for name, bv, nv in rows:
+        print(f"{name:<34} {bv:>10.2f} {nv:>10.2f} {bv / nv:>8.2f}x")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
