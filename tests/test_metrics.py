@@ -197,3 +197,20 @@ def test_psnr_properties(seed, scale):
     finite = mse > 0
     assert torch.allclose(out[finite], -10 * torch.log10(mse[finite]))
     assert torch.isinf(out[~finite]).all()
+
+
+def test_sharpness_ratio_is_one_for_the_photo_and_falls_with_blur():
+    from kornia.filters import gaussian_blur2d
+
+    from pipelines.evaluation.metrics import sharpness_ratio
+
+    g = torch.Generator().manual_seed(0)
+    photo = torch.rand(2, 3, 48, 64, generator=g)
+    assert torch.allclose(sharpness_ratio(photo, photo), torch.ones(2, dtype=torch.float64))
+    ratios = [float(sharpness_ratio(gaussian_blur2d(photo, (9, 9), (s, s)), photo)[0]) for s in (0.5, 1.0, 2.0)]
+    assert 1.0 > ratios[0] > ratios[1] > ratios[2] > 0
+    noisy = (photo + 0.2 * torch.randn(photo.shape, generator=g)).clamp(0, 1)
+    assert float(sharpness_ratio(noisy, photo)[0]) > 1.0
+    flat = torch.full_like(photo, 0.5)
+    assert float(sharpness_ratio(photo, flat)[0]) > 1e6  # a flat photo: guarded, finite
+    assert torch.isfinite(sharpness_ratio(photo, flat)).all()

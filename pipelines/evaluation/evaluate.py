@@ -28,7 +28,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pipelines.evaluation.baselines import forward_splat, nearest_view
-from pipelines.evaluation.metrics import psnr, ssim
+from pipelines.evaluation.metrics import psnr, sharpness_ratio, ssim
 from pointweave.atomic import atomic_file
 from pointweave.errors import PointWeaveError
 from pointweave.images import save_image
@@ -37,9 +37,11 @@ from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
 __all__ = ["EvalConfig", "photo_set_index", "spread_index", "load_index", "evaluate_scene", "summarize",
-           "write_outputs", "error_map", "METHODS"]
+           "write_outputs", "error_map", "METHODS", "METRICS"]
 
 METHODS = ("model", "no_retrieval", "nearest", "splat")
+# per-target metrics; "sharpness" is the Laplacian-variance ratio render / photo (1 = as sharp)
+METRICS = ("psnr", "ssim", "lpips", "sharpness")
 
 
 @dataclass
@@ -153,11 +155,12 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
             image = image.clamp(0, 1).float()
             p = psnr(image, gt)
             s = ssim(image, gt)
+            sharp = sharpness_ratio(image, gt)
             lp = lpips(image * 2 - 1, gt * 2 - 1).flatten() if lpips is not None else None
             for t, view in enumerate(targets):
                 rows.append({"scene": scene_name, "entry": key, "target": scene.views[view].name,
                              "method": method, "psnr": float(p[t]), "ssim": float(s[t]),
-                             "lpips": float(lp[t]) if lp is not None else None})
+                             "lpips": float(lp[t]) if lp is not None else None, "sharpness": float(sharp[t])})
         if out_dir is not None and grids_written < cfg.grids:
             tiles = []
             for t in range(gt.shape[0]):
@@ -186,8 +189,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     per_entry: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for row in rows:
         k = (row["method"], row["scene"], row["entry"])
-        for metric in ("psnr", "ssim", "lpips"):
-            per_entry[k][metric].append(row[metric])
+        for metric in METRICS:
+            per_entry[k][metric].append(row.get(metric))
     out: dict[str, Any] = {}
     for (method, scene, _), metrics in per_entry.items():
         m = out.setdefault(method, {"scenes": defaultdict(lambda: defaultdict(list))})
@@ -199,8 +202,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             scenes[scene] = {metric: _finite_mean(v) for metric, v in metrics.items()}
             scenes[scene]["entries"] = len(metrics["psnr"])
         m["scenes"] = scenes
-        for metric in ("psnr", "ssim", "lpips"):
-            per_scene = [s[metric] for s in scenes.values()]
+        for metric in METRICS:
+            per_scene = [s.get(metric) for s in scenes.values()]
             m[metric] = _finite_mean(per_scene)
     return out
 
@@ -211,20 +214,20 @@ def write_outputs(out_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
     with atomic_file(out_dir / "summary.json", overwrite=True) as tmp:
         tmp.write_text(json.dumps({"meta": meta, "methods": summary}, indent=1))
     with atomic_file(out_dir / "per_target.csv", overwrite=True) as tmp, tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["scene", "entry", "target", "method", "psnr", "ssim", "lpips"])
+        writer = csv.DictWriter(fh, fieldnames=["scene", "entry", "target", "method", *METRICS])
         writer.writeheader()
         writer.writerows(rows)
     with atomic_file(out_dir / "per_scene.csv", overwrite=True) as tmp, tmp.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["scene", "method", "psnr", "ssim", "lpips", "entries"])
+        writer.writerow(["scene", "method", *METRICS, "entries"])
         for method, m in summary.items():
             for scene, s in m["scenes"].items():
-                writer.writerow([scene, method, s["psnr"], s["ssim"], s["lpips"], s["entries"]])
+                writer.writerow([scene, method, *(s.get(k) for k in METRICS), s["entries"]])
 
 
 def format_table(summary: dict[str, Any]) -> str:
     """A plain-text table: one row per (scene, method)."""
-    lines = [f"{'scene':<28} {'method':<14} {'PSNR':>7} {'SSIM':>6} {'LPIPS':>6}"]
+    lines = [f"{'scene':<28} {'method':<14} {'PSNR':>7} {'SSIM':>6} {'LPIPS':>6} {'sharp':>6}"]
     scenes = sorted({s for m in summary.values() for s in m["scenes"]})
     for scene in scenes + ["(mean)"]:
         for method, m in summary.items():
@@ -234,5 +237,6 @@ def format_table(summary: dict[str, Any]) -> str:
             lp = "n/a" if s["lpips"] is None else f"{s['lpips']:.3f}"
             ps = "n/a" if s["psnr"] is None else f"{s['psnr']:.2f}"
             ss = "n/a" if s["ssim"] is None else f"{s['ssim']:.3f}"
-            lines.append(f"{scene:<28} {method:<14} {ps:>7} {ss:>6} {lp:>6}")
+            sh = "n/a" if s.get("sharpness") is None else f"{s['sharpness']:.2f}"
+            lines.append(f"{scene:<28} {method:<14} {ps:>7} {ss:>6} {lp:>6} {sh:>6}")
     return "\n".join(lines)

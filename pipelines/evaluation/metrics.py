@@ -37,6 +37,7 @@ __all__ = [
     "find_lpips_heads",
     "VGG16_HUB_NAME",
     "image_metrics",
+    "sharpness_ratio",
 ]
 
 SSIM_WIN_SIZE = 11
@@ -256,3 +257,22 @@ def image_metrics(pred: Tensor, gt: Tensor, mask: Tensor | None = None,
         with torch.no_grad():
             out["lpips"] = lpips_model(pred.clamp(0, 1).float(), gt.clamp(0, 1).float())
     return out
+
+
+def sharpness_ratio(pred: Tensor, gt: Tensor) -> Tensor:
+    """Blur as a number (issue #17): variance of the Laplacian of the render over that of the
+    ground truth, per image of ``(B, 3, H, W)`` pairs in [0, 1], on luma. 1 is as sharp as the
+    photo, below 1 blurrier, above 1 noisier or over-sharpened. LPIPS would need VGG weights this
+    project cannot ship; the ratio needs none. Borders (2 px) are left out so the padding does
+    not count as detail.
+    """
+    from kornia.filters import laplacian
+
+    weights = torch.tensor([0.299, 0.587, 0.114], dtype=torch.float64, device=pred.device).view(1, 3, 1, 1)
+
+    def variance(image: Tensor) -> Tensor:
+        luma = (image.double().clamp(0, 1) * weights).sum(1, keepdim=True)
+        lap = laplacian(luma, kernel_size=3, normalized=False)[..., 2:-2, 2:-2]
+        return lap.flatten(1).var(dim=1)
+
+    return variance(pred) / variance(gt).clamp_min(1e-12)
