@@ -41,14 +41,15 @@ def checkpoint_step(path: str | None) -> int | None:
 def fmt(s: dict | None) -> str:
     if not s or s.get("psnr") is None:
         return "—"
-    return f"{s['psnr']:.2f} ({s['ssim']:.3f})"
+    sharp = s.get("sharpness")
+    return f"{s['psnr']:.2f} ({s['ssim']:.3f}" + (f", {sharp:.2f})" if sharp is not None else ")")
 
 
 def table(results: dict, sizes: list[int], names: list[str], columns: list[str]) -> str:
     lines = []
     for size in sizes:
         key = str(size)
-        lines += [f"**{size}×{size}**, PSNR dB (SSIM), neighbour-view triplets (gap 2)", "",
+        lines += [f"**{size}×{size}**, PSNR dB (SSIM, sharpness = Laplacian variance render / photo), neighbour-view triplets (gap 2)", "",
                   "| capture | entries | " + " | ".join(columns) + " |",
                   "|---|---|" + "---|" * len(columns)]
         for name in names + ["(mean)"]:
