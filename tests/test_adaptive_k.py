@@ -117,6 +117,7 @@ def test_adaptive_k_is_chunk_invariant(scene):
 
 def test_the_decoder_sees_the_entropy_rescaled_to_the_presets_k(scene, monkeypatch):
     model, points, tgt = scene
+    monkeypatch.setenv("POINTWEAVE_NO_KERNELS", "1")  # the module forward, where the spy sits (not the CPU fast path)
     seen = []
     forward = type(model.decoder).forward
     monkeypatch.setattr(type(model.decoder), "forward", lambda self, x, w: seen.append(x) or forward(self, x, w))

@@ -191,16 +191,20 @@ def test_attention_weights_follow_the_scores_exactly():
         assert torch.allclose(z, att.bg_value.view(-1, 1, 1).expand_as(z), atol=1e-6)
 
 
-def test_inference_fast_path_equals_the_autograd_path():
-    """Without autograd the attention writes γ and the weave weights in place; values must not change."""
+def test_inference_fast_path_equals_the_autograd_path(monkeypatch):
+    """Without autograd the attention writes γ and the weave weights in place; values must not change.
+    The C kernels and the channels-last decoder (CPU inference) compute the same values to rounding."""
     cfg, points, target = _hand_built(seed=3)
     torch.manual_seed(0)
     model = PointWeave(cfg).eval()
     with torch.no_grad():
         for p in model.attention.parameters():
             p.normal_(0, 0.3)  # non-trivial f_θ, u_θ and background so every term matters
+        kernels = model.render(points, target, K=6)
+        monkeypatch.setenv("POINTWEAVE_NO_KERNELS", "1")
         fast = model.render(points, target, K=6)
     with torch.enable_grad():
         slow = model.render(points, target, K=6)
     for key in ("features", "depth", "mass", "entropy", "gap", "perp", "image"):
         torch.testing.assert_close(getattr(fast, key), getattr(slow, key).detach(), rtol=0, atol=0, msg=key)
+        torch.testing.assert_close(getattr(kernels, key), getattr(slow, key).detach(), rtol=1e-5, atol=1e-5, msg=key)

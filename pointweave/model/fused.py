@@ -124,7 +124,7 @@ def fused_attention(attention: RayPointAttention, origins: Tensor, dirs: Tensor,
                          attention.pe_dir.num_freqs, len(views) if retrieval is not None else 0, H, W,
                          int(retrieval is not None), V], dtype=torch.int64)
     fl = torch.tensor([_first_freq(attention.pe_len), _first_freq(attention.pe_off), _first_freq(attention.pe_dir),
-                       float(attention.f_theta.bias[0]), float(attention.bg_score), attention.cfg.weight_eps, clip,
+                       float(attention.f_theta.bias.detach()[0]), float(attention.bg_score.detach()), attention.cfg.weight_eps, clip,
                        1e-6], dtype=torch.float32)
     ptrs = [t.data_ptr() for t in (ints, fl, o, d, ex_, ey_, idx_, valid_, pos, nrm, table, wf, Wu, bu, bgv, images,
                                    logd, camK, camW, views, z, cues, alpha, alpha_bg, count, wmap)]

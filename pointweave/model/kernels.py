@@ -27,9 +27,16 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-__all__ = ["load", "cache_dir", "parallel_ranges", "DISABLE_ENV"]
+__all__ = ["load", "cache_dir", "parallel_ranges", "enabled", "DISABLE_ENV"]
 
-DISABLE_ENV = "POINTWEAVE_NO_KERNELS"  # set to 1 to force the PyTorch paths (tests of the fallback)
+# set to 1 to force the PyTorch reference paths everywhere: no C kernel (KNN, attention) and the
+# module forward of the decoder (bit-for-bit comparisons, debugging)
+DISABLE_ENV = "POINTWEAVE_NO_KERNELS"
+
+
+def enabled() -> bool:
+    """False when ``$POINTWEAVE_NO_KERNELS`` asks for the reference paths."""
+    return os.environ.get(DISABLE_ENV, "") in ("", "0")
 _FLAGS = ["-O3", "-shared", "-fPIC", "-std=gnu11", "-fno-math-errno"]
 _lock = threading.Lock()
 _loaded: dict[str, ctypes.CDLL | None] = {}
@@ -76,7 +83,7 @@ def load(name: str, source: str, signatures: dict[str, tuple], flags: tuple[str,
 
     ``flags``: extra compiler flags (e.g. ``-ffp-contract=off`` where the rounding must match numpy's).
     """
-    if os.environ.get(DISABLE_ENV, "") not in ("", "0"):
+    if not enabled():
         return None
     with _lock:
         if name in _loaded:

@@ -29,10 +29,28 @@ static inline int lex_less(double da, int64_t ia, double db, int64_t ib) {
     return da < db || (da == db && ia < ib);
 }
 
+/* visit the points of tiles (i, j) for i in [ia, ib] (row j), or j in [ia, ib] (column i when vertical) */
+#define VISIT_TILE(c)                                                                   \
+    for (int64_t p = cell_start[c]; p < cell_start[(c) + 1]; ++p) {                     \
+        const double dx = qx - pts[2 * p], dy = qy - pts[2 * p + 1];                    \
+        const double d2 = dx * dx + dy * dy;                                            \
+        const int64_t pi = pid[p];                                                      \
+        int pos;                                                                        \
+        if (cnt < k) pos = cnt++;                                                       \
+        else if (lex_less(d2, pi, d[k - 1], id[k - 1])) pos = k - 1;                    \
+        else continue;                                                                  \
+        while (pos > 0 && lex_less(d2, pi, d[pos - 1], id[pos - 1])) {                  \
+            d[pos] = d[pos - 1]; id[pos] = id[pos - 1]; --pos;                          \
+        }                                                                               \
+        d[pos] = d2; id[pos] = pi;                                                      \
+    }
+
 /* queries (n, 2) float64; points (m, 2) float64 sorted by cell, pid (m) their original indices,
-   cell_start (nx*ny + 1); out_idx (n, k) int64, out_count (n) int32 (valid slots, a prefix). */
+   cell_start (nx*ny + 1); row_pre (ny, nx+1) / col_pre (nx, ny+1): prefix counts of points along each
+   tile row / column, so an empty stretch of a ring costs O(1); out_idx (n, k) int64, out_count (n) int32. */
 void knn_binned(const double *queries, int64_t q0, int64_t q1, int k,
                 const double *pts, const int64_t *pid, const int64_t *cell_start,
+                const int64_t *row_pre, const int64_t *col_pre,
                 int nx, int ny, double ox, double oy, double tile,
                 double *work_d, int64_t *work_i, int64_t *out_idx, int32_t *out_count) {
     for (int64_t q = q0; q < q1; ++q) {
@@ -45,27 +63,24 @@ void knn_binned(const double *queries, int64_t q0, int64_t q1, int k,
         if (fy == fy) cy = fy <= 0 ? 0 : (fy >= ny - 1 ? ny - 1 : (int)fy);
         int cnt = 0;
         for (int r = 0;; ++r) {
-            int i0 = cx - r, i1 = cx + r, j0 = cy - r, j1 = cy + r;
-            for (int j = j0; j <= j1; ++j) {
-                if (j < 0 || j >= ny) continue;
-                /* the ring: full first and last rows, only its two ends in between */
-                const int step = (j == j0 || j == j1) ? 1 : 2 * r;
-                for (int i = i0; i <= i1; i += step) {
+            const int i0 = cx - r, i1 = cx + r, j0 = cy - r, j1 = cy + r;
+            const int ia = i0 < 0 ? 0 : i0, ib = i1 >= nx ? nx - 1 : i1;
+            /* the ring: rows j0 and j1 over [ia, ib], columns i0 and i1 over the rows between */
+            for (int side = 0; side < 2; ++side) {
+                const int j = side ? j1 : j0;
+                if (j < 0 || j >= ny || (side && j1 == j0)) continue;
+                const int64_t *rp = row_pre + (int64_t)j * (nx + 1);
+                if (rp[ib + 1] == rp[ia]) continue;
+                for (int i = ia; i <= ib; ++i) { const int64_t c = (int64_t)j * nx + i; VISIT_TILE(c) }
+            }
+            if (r > 0) {
+                const int ja = j0 + 1 < 0 ? 0 : j0 + 1, jb = j1 - 1 >= ny ? ny - 1 : j1 - 1;
+                for (int side = 0; side < 2 && ja <= jb; ++side) {
+                    const int i = side ? i1 : i0;
                     if (i < 0 || i >= nx) continue;
-                    const int64_t c = (int64_t)j * nx + i;
-                    for (int64_t p = cell_start[c]; p < cell_start[c + 1]; ++p) {
-                        const double dx = qx - pts[2 * p], dy = qy - pts[2 * p + 1];
-                        const double d2 = dx * dx + dy * dy;
-                        const int64_t pi = pid[p];
-                        int pos;
-                        if (cnt < k) pos = cnt++;
-                        else if (lex_less(d2, pi, d[k - 1], id[k - 1])) pos = k - 1;
-                        else continue;
-                        while (pos > 0 && lex_less(d2, pi, d[pos - 1], id[pos - 1])) {
-                            d[pos] = d[pos - 1]; id[pos] = id[pos - 1]; --pos;
-                        }
-                        d[pos] = d2; id[pos] = pi;
-                    }
+                    const int64_t *cp = col_pre + (int64_t)i * (ny + 1);
+                    if (cp[jb + 1] == cp[ja]) continue;
+                    for (int j = ja; j <= jb; ++j) { const int64_t c = (int64_t)j * nx + i; VISIT_TILE(c) }
                 }
             }
             if (i0 <= 0 && j0 <= 0 && i1 >= nx - 1 && j1 >= ny - 1) break;  /* every tile visited */
@@ -90,7 +105,7 @@ void knn_binned(const double *queries, int64_t q0, int64_t q1, int k,
 """
 
 _P = ctypes.c_void_p
-_SIGS = {"knn_binned": (None, [_P, ctypes.c_int64, ctypes.c_int64, ctypes.c_int, _P, _P, _P, ctypes.c_int,
+_SIGS = {"knn_binned": (None, [_P, ctypes.c_int64, ctypes.c_int64, ctypes.c_int, _P, _P, _P, _P, _P, ctypes.c_int,
                                ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_double, _P, _P, _P, _P])}
 
 
@@ -109,36 +124,37 @@ class BinnedIndex:
 
     Args:
         pts: ``(m, 2)`` float64 projections of the valid points; ids: ``(m,)`` int64 their indices (ascending).
-        extent: ``(u0, v0, u1, v1)`` the screen region to tile (the queries' region, e.g. the image);
-            None: the points' 1st–99th percentile box. Points and queries outside it are still exact.
+        extent: ``(u0, v0, u1, v1)`` the queries' screen region (e.g. the image), tiled together with the
+            points' 1st–99th percentile box; None: that box alone. Anything outside is still exact.
         points_per_tile: target mean number of points per tile.
     """
 
-    MAX_TILES = 1 << 16
+    MAX_SIDE = 1024
 
     def __init__(self, pts: np.ndarray, ids: np.ndarray, extent: tuple[float, float, float, float] | None = None,
                  points_per_tile: float = 4.0):
         m = len(ids)
-        if extent is None and m:
-            lo = np.percentile(pts, 1, axis=0)
-            hi = np.percentile(pts, 99, axis=0)
-            extent = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-        elif extent is None:
-            extent = (0.0, 0.0, 1.0, 1.0)
-        u0, v0, u1, v1 = (float(e) for e in extent)
-        w, h = max(u1 - u0, 1e-9), max(v1 - v0, 1e-9)
+        # the tiled region: the queries' extent and the points' own 1st-99th percentile box (the outermost
+        # tiles extend to infinity and take the rest); tiles sized to the points' density in their box
         if m:
-            inside = ((pts[:, 0] >= u0) & (pts[:, 0] <= u1) & (pts[:, 1] >= v0) & (pts[:, 1] <= v1)).sum()
+            lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
         else:
-            inside = 0
-        tiles = min(self.MAX_TILES, max(1.0, max(int(inside), 1) / points_per_tile))
-        tile = max(np.sqrt(w * h / tiles), 1e-9)
-        self.nx = int(min(max(1, np.ceil(w / tile)), 4096))
-        self.ny = int(min(max(1, np.ceil(h / tile)), 4096))
+            lo, hi = np.zeros(2), np.ones(2)
+        if extent is None:
+            extent = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+        u0, v0 = min(float(extent[0]), float(lo[0])), min(float(extent[1]), float(lo[1]))
+        u1, v1 = max(float(extent[2]), float(hi[0])), max(float(extent[3]), float(hi[1]))
+        w, h = max(u1 - u0, 1e-9), max(v1 - v0, 1e-9)
+        box = max(float((hi[0] - lo[0]) * (hi[1] - lo[1])), 1e-18)
+        tile = max(np.sqrt(box * points_per_tile / max(m, 1)), 1e-9)
+        cols = int(min(max(1, np.ceil(w / tile)), self.MAX_SIDE))
+        rows = int(min(max(1, np.ceil(h / tile)), self.MAX_SIDE))
+        tile = max(tile, w / cols, h / rows)
+        self.nx, self.ny = cols, rows
         self.ox, self.oy, self.tile = u0, v0, float(tile)
         if m:
-            cx = np.clip(np.floor((pts[:, 0] - u0) / tile), 0, self.nx - 1).astype(np.int64)
-            cy = np.clip(np.floor((pts[:, 1] - v0) / tile), 0, self.ny - 1).astype(np.int64)
+            cx = np.clip(np.floor((pts[:, 0] - self.ox) / tile), 0, self.nx - 1).astype(np.int64)
+            cy = np.clip(np.floor((pts[:, 1] - self.oy) / tile), 0, self.ny - 1).astype(np.int64)
             cell = cy * self.nx + cx
             order = np.argsort(cell, kind="stable")  # stable: index order within a tile
             self.pts = np.ascontiguousarray(pts[order], dtype=np.float64)
@@ -149,6 +165,9 @@ class BinnedIndex:
             self.pid = np.zeros(0, np.int64)
             counts = np.zeros(self.nx * self.ny, np.int64)
         self.cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        grid = counts.reshape(self.ny, self.nx)
+        self.row_pre = np.ascontiguousarray(np.pad(np.cumsum(grid, 1), ((0, 0), (1, 0))), dtype=np.int64)
+        self.col_pre = np.ascontiguousarray(np.pad(np.cumsum(grid.T, 1), ((0, 0), (1, 0))), dtype=np.int64)
 
     def query(self, q: np.ndarray, k: int, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """``(n, 2)`` float64 queries -> indices ``(n, k)`` int64 (0 in empty slots) and mask ``(n, k)`` bool."""
@@ -166,7 +185,8 @@ class BinnedIndex:
             wd = np.empty(k, np.float64)
             wi = np.empty(k, np.int64)
             lib.knn_binned(q.ctypes.data, s, e, k, self.pts.ctypes.data, self.pid.ctypes.data,
-                           self.cell_start.ctypes.data, self.nx, self.ny, self.ox, self.oy, self.tile,
+                           self.cell_start.ctypes.data, self.row_pre.ctypes.data, self.col_pre.ctypes.data,
+                           self.nx, self.ny, self.ox, self.oy, self.tile,
                            wd.ctypes.data, wi.ctypes.data, idx.ctypes.data, count.ctypes.data)
 
         kernels.parallel_ranges(n, threads, run)

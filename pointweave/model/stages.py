@@ -21,11 +21,13 @@ from torch import Tensor
 
 from ..cameras import Cameras
 from ..options import RenderPlan
+from . import fused, kernels
 from .attention import AttentionResult, RayPointAttention, ray_frame
 from .decoder import NAFDecoder
 from .knn import ProjectedPointIndex
 from .points import PointSet
 from .retrieval import retrieve_context
+from .tiled_decode import decode_fast, decode_tiled
 
 __all__ = ["TargetRays", "Neighbours", "RayFeatures", "Cues", "StageTimer", "point_table", "project",
            "find_neighbours", "attend", "retrieve", "entropy_scale", "decode", "pixel_chunks", "k_levels",
@@ -134,7 +136,8 @@ def project(points: PointSet, cam: Cameras, plan: RenderPlan, stride: int, depth
     with timer("knn"), torch.no_grad():
         uv, z = cam.project(points.positions.detach().float())
         in_front = z > depth_eps
-        index = [ProjectedPointIndex(uv[b], in_front[b], backend=plan.knn_backend, workers=torch.get_num_threads())
+        index = [ProjectedPointIndex(uv[b], in_front[b], backend=plan.knn_backend, workers=torch.get_num_threads(),
+                                     extent=(0.0, 0.0, float(cam.width), float(cam.height)))
                  for b in range(B)]
     origins, dirs = cam.rays()
     origins = origins.reshape(B, N, 3).float()
@@ -172,6 +175,8 @@ class RayFeatures:
             over the candidates and the background. gap: ``(B, n)`` α_(1) − α_(2). perp: ``(B, n)`` the
             heaviest point's distance to the ray. count: ``(B, n)`` valid candidates.
         slots: ``(n,)`` long, the K each pixel attended over (adaptive K), or None (all K).
+        context: ``(B, n, 5·V_c)`` W when the fused CPU kernel computed it with the attention (see
+            :func:`attend`), else None (:func:`retrieve` computes it).
     """
 
     z: Tensor
@@ -182,29 +187,49 @@ class RayFeatures:
     perp: Tensor
     count: Tensor
     slots: Tensor | None = None
+    context: Tensor | None = None
 
     @classmethod
-    def from_attention(cls, res: AttentionResult, slots: Tensor | None = None) -> RayFeatures:
+    def from_attention(cls, res: AttentionResult, slots: Tensor | None = None,
+                       context: Tensor | None = None) -> RayFeatures:
         return cls(z=res.z, depth=res.depth, mass=res.mass, entropy=res.entropy, gap=res.gap, perp=res.perp,
-                   count=res.count, slots=slots)
+                   count=res.count, slots=slots, context=context)
 
     @classmethod
     def join(cls, parts: list[RayFeatures]) -> RayFeatures:
         """Chunks in pixel order -> the whole frame (``slots`` along its only axis, the rest along axis 1)."""
-        kw = {f.name: torch.cat([getattr(p, f.name) for p in parts], 1) for f in fields(cls) if f.name != "slots"}
+        kw = {f.name: torch.cat([getattr(p, f.name) for p in parts], 1) for f in fields(cls)
+              if f.name not in ("slots", "context")}
         slots = None if parts[0].slots is None else torch.cat([p.slots for p in parts])
-        return cls(**kw, slots=slots)
+        context = None if any(p.context is None for p in parts) else torch.cat([p.context for p in parts], 1)
+        return cls(**kw, slots=slots, context=context)
 
 
 def attend(attention: RayPointAttention, points: PointSet, table: Tensor, target: TargetRays, near: Neighbours,
-           s0: int, s1: int, plan: RenderPlan) -> RayFeatures:
-    """Ray-to-point attention for pixels ``s0:s1``; under adaptive K, each pixel over its first ``k_levels``."""
+           s0: int, s1: int, plan: RenderPlan, retrieval: dict | None = None) -> RayFeatures:
+    """Ray-to-point attention for pixels ``s0:s1``; under adaptive K, each pixel over its first ``k_levels``.
+
+    On the CPU without autograd the fused kernel (:mod:`.fused`) replaces ``attention``; given ``retrieval``
+    (the keyword arguments of ``retrieve_context`` but x) it also returns W in ``context`` (fixed K only).
+    """
     rays = target.rays(s0, s1)
     if not plan.adaptive:
+        if fused.usable(attention, points.positions, table, *rays, K=near.idx.shape[-1]):
+            res, wmap = fused.fused_attention(attention, *rays, near.idx, near.valid, points.positions, points.dirs,
+                                              table, retrieval=retrieval)
+            return RayFeatures.from_attention(res, context=wmap)
         res = attention(*rays, near.idx, near.valid, points.positions, points.dirs, table)
         return RayFeatures.from_attention(res)
     levels = k_levels(target.uv, near.idx, near.valid, near.queries, target.radius2, plan.k_min, plan.K)
     return _attend_grouped(attention, rays, near, levels, points, table)
+
+
+def _attention(attention: RayPointAttention, rays: tuple[Tensor, ...], idx: Tensor, valid: Tensor, points: PointSet,
+               table: Tensor) -> AttentionResult:
+    """``attention(...)``, or the fused CPU kernel where it applies (the same values to 1e-5)."""
+    if fused.usable(attention, points.positions, table, *rays, K=idx.shape[-1]):
+        return fused.fused_attention(attention, *rays, idx, valid, points.positions, points.dirs, table)[0]
+    return attention(*rays, idx, valid, points.positions, points.dirs, table)
 
 
 def _attend_grouped(attention: RayPointAttention, rays: tuple[Tensor, ...], near: Neighbours, levels: Tensor,
@@ -217,8 +242,8 @@ def _attend_grouped(attention: RayPointAttention, rays: tuple[Tensor, ...], near
     out: dict[str, Tensor] = {}
     for level in torch.unique(levels).tolist():
         rows = torch.nonzero(levels == level).squeeze(-1)
-        res = attention(*(r.index_select(1, rows) for r in rays), near.idx[:, rows, :level],
-                        near.valid[:, rows, :level], points.positions, points.dirs, table)
+        res = _attention(attention, tuple(r.index_select(1, rows) for r in rays), near.idx[:, rows, :level],
+                         near.valid[:, rows, :level], points, table)
         for name in ("z", "depth", "mass", "entropy", "gap", "perp", "count"):
             value = getattr(res, name)
             if name not in out:
@@ -231,7 +256,10 @@ def _attend_grouped(attention: RayPointAttention, rays: tuple[Tensor, ...], near
 def retrieve(points: PointSet, target: TargetRays, feats: RayFeatures, s0: int, s1: int, log_depths: Tensor,
              views: list[int], clip: float, enabled: bool) -> Tensor:
     """W for pixels ``s0:s1``: ``(B, n, 5·V_c)`` colours, validity and occlusion of x_i = o_i + d̂_i d_i in the
-    retrieval views (§3.3); all zeros when retrieval is off (``log_depths`` ``(B, V, 1, H, W)``)."""
+    retrieval views (§3.3); all zeros when retrieval is off (``log_depths`` ``(B, V, 1, H, W)``). W that the
+    fused kernel already computed with the attention (``feats.context``) is returned as it is."""
+    if feats.context is not None:
+        return feats.context if enabled else torch.zeros_like(feats.context)
     x = target.origins[:, s0:s1] + feats.depth.unsqueeze(-1) * target.dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
     wmap = retrieve_context(x, points.images, points.cameras, log_depths, views, clip=clip)
     return wmap if enabled else torch.zeros_like(wmap)
@@ -289,7 +317,17 @@ def entropy_scale(plan: RenderPlan, slots: Tensor | None, height: int, width: in
 
 
 # ---------------------------------------------------------------------------------------------- decode
+TILED_DECODE_PIXELS = 1 << 19  # frames above this decode in tiles (bounded memory: 1080p within 1.5 GB)
+
+
 def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor) -> Tensor:
     """φ_Z([Z, cues]) + φ_W(W) → NAFNet → RGB ``(B, 3, H, W)``; z ``(B, C, H, W)``, cues ``(B, 5, H, W)`` from
-    :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``."""
+    :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``.
+
+    Without autograd on the CPU: :mod:`.tiled_decode`'s channels-last path, in tiles above
+    ``TILED_DECODE_PIXELS`` (the same function to 1e-5; the module forward stays the training path)."""
+    if not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled():
+        if z.shape[-2] * z.shape[-1] > TILED_DECODE_PIXELS:
+            return decode_tiled(decoder, z, wmap, cues=cues)
+        return decode_fast(decoder, torch.cat([z, cues], dim=1), wmap)
     return decoder(torch.cat([z, cues], dim=1), wmap)
