@@ -50,15 +50,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        # `kill`, a CI timeout or a scheduler's SIGTERM cleans up like Ctrl-C: every job writes
+        # to temporary names and removes them on KeyboardInterrupt. Installed before the subcommands
+        # are imported: that takes seconds (torch, pycolmap), and a SIGTERM then killed the process
+        # with no word (measured: 1 of 10 SIGTERMs of an 8-photo ingest; ingest puts this handler back
+        # after pycolmap's import replaces it).
+        signal.signal(signal.SIGTERM, _terminate)
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("pointweave: interrupted while starting; nothing was written", file=sys.stderr)
+        return 130
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
-    if threading.current_thread() is threading.main_thread():
-        # `kill`, a CI timeout or a scheduler's SIGTERM cleans up like Ctrl-C: every job writes
-        # to temporary names and removes them on KeyboardInterrupt.
-        signal.signal(signal.SIGTERM, _terminate)
+    code = _dispatch(args)
+    if argv is None and code == 0 and threading.current_thread() is threading.main_thread():
+        # The job is done and its outputs are complete; the interpreter's teardown (torch, pycolmap)
+        # takes seconds on a busy machine, and a SIGTERM then reported the finished job as killed (-15).
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    return code
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         return int(args._run(args) or 0)
     except PointWeaveError as err:

@@ -1,0 +1,55 @@
+"""SIGTERM at any moment of `pointweave ingest` (while the commands are imported, during SfM, while
+the Scene is written, during the interpreter's teardown): exit 130 with one line, or 0 with the
+complete Scene; never -15, never glog's native stack trace, never a partial folder."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+
+
+def _ingest(photos: Path, out: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "pipelines.cli", "ingest", str(photos), "-o", str(out), "--quiet"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory):
+    from synth.scenes import write_photo_folder
+
+    folder = tmp_path_factory.mktemp("photos")
+    write_photo_folder(0, folder, num_photos=8, size=(120, 160))
+    return folder
+
+
+@pytest.mark.slow
+def test_sigterm_at_any_stage_is_one_line_or_a_complete_scene(photos, tmp_path):
+    from pointweave.scene import Scene
+
+    start = time.monotonic()
+    proc = _ingest(photos, tmp_path / "full")
+    proc.communicate(timeout=600)
+    total = time.monotonic() - start
+    assert proc.returncode == 0
+    for k, fraction in enumerate((0.05, 0.3, 0.6, 0.85, 1.1)):
+        out = tmp_path / f"scene{k}"
+        proc = _ingest(photos, out)
+        time.sleep(total * fraction)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode in (0, 130), (fraction, proc.returncode, err[-500:])
+        assert "***" not in err and "Traceback" not in err  # glog's "*** SIGTERM received" / Python's
+        if proc.returncode == 130:
+            assert not out.exists()
+            assert len([ln for ln in err.splitlines() if "interrupted" in ln]) == 1
+        else:
+            assert len(Scene.load(out)) >= 2
+        assert not [p for p in tmp_path.glob(".*") if "partial" in p.name]
