@@ -52,7 +52,7 @@ CATEGORY = {
 # form a second model (90/100 registered, 539 s); exhaustive registers 100/100 (0.31 px, 1240 s).
 MATCHING = {"south_building": "exhaustive"}
 
-COLUMNS = ("capture", "category", "kind", "photos", "registered", "reproj_px", "points", "matching",
+COLUMNS = ("capture", "category", "kind", "photos", "registered", "cameras", "reproj_px", "points", "matching",
            "seconds", "status", "error")
 
 
@@ -86,6 +86,7 @@ def row_from_report(row: dict, report: dict) -> dict:
     err = report.get("mean_reprojection_error_px")
     row["reproj_px"] = None if err is None else round(float(err), 3)
     row["points"] = report.get("num_points")
+    row["cameras"] = (report.get("details") or {}).get("num_cameras")
     row["matching"] = (report.get("details") or {}).get("matching")
     row["ingest_seconds"] = report.get("total_seconds")
     row["stage_seconds"] = report.get("stage_seconds")
@@ -148,7 +149,8 @@ def _child(source: str, scene_dir: str, tmp_dir: str, options: dict, conn) -> No
             warnings.simplefilter("always")
             warnings.showwarning = lambda message, *a, **k: print(f"  warning: {message}", flush=True)
             try:
-                scene, report = ingest_any(source, scene_dir, "photos", sfm=sfm, overwrite=options["overwrite"])
+                # the capture folder as shipped (photos in its images/): detected, as a user's would be
+                scene, report = ingest_any(source, scene_dir, sfm=sfm, overwrite=options["overwrite"])
             except PointWeaveError as err:  # IngestError and the rest: the project's one-line messages
                 conn.send({"ok": False, "status": "failed", "error": f"{type(err).__name__}: {err}"})
                 return
@@ -293,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prefix}: ingesting ({matching} matching) ...", flush=True)
         t0 = time.perf_counter()
         try:
-            result = run_capture(photo_folder(data / name), scene_dir, tmp_dir, {**options, "matching": matching},
+            result = run_capture(data / name, scene_dir, tmp_dir, {**options, "matching": matching},
                                  args.timeout)
         finally:
             shutil.rmtree(tmp_dir, ignore_errors=True)
