@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sqlite3
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
@@ -18,11 +19,30 @@ import pycolmap
 from pointweave.atomic import check_output
 
 from .errors import IngestError
-from .photos import SfMConfig, _match, _Prepared, choose_matching, finish_sfm, map_with_retries, natural_sorted
+from .names import natural_sorted
+from .photos import SfMConfig, _match, _Prepared, choose_matching, finish_sfm, map_with_retries
 from .report import IngestReport
 from .signals import restore_signal_handlers
 
-__all__ = ["map_database"]
+__all__ = ["database_images", "map_database"]
+
+
+def database_images(db: Path) -> tuple[list[str], int, int]:
+    """Image names, keypoint rows and verified pairs of a COLMAP database, read-only (sqlite3 in
+    ``mode=ro``: pycolmap's open would write COLMAP's schema into a file that is not one)."""
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        try:
+            names = [row[0] for row in con.execute("SELECT name FROM images")]
+            keypoints = con.execute("SELECT COUNT(*) FROM keypoints WHERE rows > 0").fetchone()[0]
+            tables = {row[0] for row in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            pairs = (con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+                     if "two_view_geometries" in tables else 0)
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        raise IngestError(f"{db}: not a COLMAP database ({err})") from None
+    return [str(n) for n in names], int(keypoints), int(pairs)
 
 
 def _prepared_from(db: Path, root: Path) -> tuple[list[_Prepared], list[Path]]:
@@ -47,8 +67,6 @@ def _prepared_from(db: Path, root: Path) -> tuple[list[_Prepared], list[Path]]:
 def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, config: SfMConfig | None,
                  overwrite: bool = False):
     """``folder``'s COLMAP ``db`` with its images under ``root`` -> Scene ``out`` (see module docstring)."""
-    from .formats.colmap_model import database_images
-
     config = config or SfMConfig()
     out = check_output(out, overwrite)
     names, keypoints, pairs = database_images(db)

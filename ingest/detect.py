@@ -89,7 +89,7 @@ def _nested(root: Path, folder: Path, depth: int, out: list[tuple[str, list[Path
 def find_photos(path: str | os.PathLike) -> PhotoSet:
     """The photos of ``path``: its own, else those of a :data:`PHOTO_SUBFOLDERS` entry, else those of
     its sub-folders (up to :data:`NESTED_DEPTH` levels; each sub-folder one camera)."""
-    from .photos import natural_sorted
+    from .names import natural_sorted
 
     path = Path(path)
     folder = photo_folder(path)

@@ -39,6 +39,7 @@ from pointweave.images import IMAGE_SUFFIXES, save_image
 from pointweave.scene import Scene
 
 from .errors import IngestError
+from .names import natural_key
 from .nearfar import NearFarConfig, near_far_for_views
 from .photo_load import load_bounded
 from .report import IngestReport
@@ -118,15 +119,6 @@ class SfMConfig:
 
 
 # ------------------------------------------------------------------------------- scanning
-def _natural_key(path: Path) -> list:
-    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
-
-
-def natural_sorted(paths) -> list[Path]:
-    """``paths`` in natural order (``img2`` before ``img10``)."""
-    return sorted(paths, key=_natural_key)
-
-
 def scan_images(folder: str | os.PathLike) -> tuple[list[Path], list[Path]]:
     """Image files of ``folder`` (not recursive) in natural order, and the other files ignored.
 
@@ -135,7 +127,7 @@ def scan_images(folder: str | os.PathLike) -> tuple[list[Path], list[Path]]:
     folder = Path(folder)
     if not folder.is_dir():
         raise IngestError(f"{folder}: not a folder; pass a folder of photos, a video file or a dataset folder")
-    files = sorted((p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")), key=_natural_key)
+    files = sorted((p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")), key=natural_key)
     if not files:
         raise IngestError(f"{folder}: the folder is empty; put the photos (JPEG/PNG) in it")
     images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]

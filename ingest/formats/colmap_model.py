@@ -8,7 +8,6 @@ are undistorted; near/far come from the points each image observes.
 from __future__ import annotations
 
 import os
-import sqlite3
 import tempfile
 from pathlib import Path
 
@@ -99,25 +98,9 @@ def find_database(folder: Path) -> Path | None:
     return None
 
 
-def database_images(db: Path) -> tuple[list[str], int, int]:
-    """Image names, keypoint rows and verified pairs of a COLMAP database, read-only (sqlite3 in
-    ``mode=ro``: pycolmap's open would write COLMAP's schema into a file that is not one)."""
-    try:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-        try:
-            names = [row[0] for row in con.execute("SELECT name FROM images")]
-            keypoints = con.execute("SELECT COUNT(*) FROM keypoints WHERE rows > 0").fetchone()[0]
-            tables = {row[0] for row in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            pairs = (con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
-                     if "two_view_geometries" in tables else 0)
-        finally:
-            con.close()
-    except sqlite3.Error as err:
-        raise IngestError(f"{db}: not a COLMAP database ({err})") from None
-    return [str(n) for n in names], int(keypoints), int(pairs)
-
-
 def _database_evidence(folder: Path, db: Path) -> Evidence:
+    from ..colmap_database import database_images
+
     names, keypoints, _ = database_images(db)
     if not names or not keypoints:
         raise IngestError(f"{db}: the COLMAP database holds {len(names)} images and no features; "
