@@ -125,9 +125,13 @@ def worker_frame1080() -> dict:
             "shape": list(img.shape)}
 
 
-def worker_encode(repeats: int) -> dict:
+ENCODE_SIZES = {"512x512": (512, 512), "1024x768": (768, 1024)}
+
+
+def worker_encode(repeats: int, sizes: list[str]) -> dict:
     out = {}
-    for name, size in (("512x512", (512, 512)), ("1024x768", (768, 1024))):
+    for name in sizes:
+        size = ENCODE_SIZES[name]
         torch, model, _, _, _ = _setup(size, 2)
         from ingest.select import select_context
         from pointweave.scene import Scene
@@ -146,6 +150,56 @@ def worker_encode(repeats: int) -> dict:
     return out
 
 
+def worker_renders(out_path: str, triplets: int) -> dict:
+    """Eval-style renders (views i, i + 2 as context, i + 1 as target, 256²) of the four real sets, saved to
+    ``out_path`` (npz) for :func:`compare_renders`."""
+    import numpy as np
+    import torch
+
+    from pointweave.scene import Scene
+    from pointweave.views import prepare_views
+
+    torch_, model, _, _, _ = _setup((256, 256), 2)
+    images = {}
+    for name in RENDER_SETS:
+        scene = Scene.load(Path("/work/cache/sets") / name, check_images=False)
+        step = max(1, (len(scene) - 2) // triplets)
+        for i in range(0, min(len(scene) - 2, step * triplets), step):
+            ctx, tgt, _ = prepare_views(scene, [i, i + 2], targets=[i + 1], size=(256, 256))
+            with torch.inference_mode():
+                img = model.render(model.encode(ctx), tgt.cameras).image
+            images[f"{name}_{i}"] = img[0, 0].clamp(0, 1).numpy()
+            images[f"target:{name}_{i}"] = tgt.images[0, 0].float().numpy()
+    np.savez_compressed(out_path, **images)
+    return {"renders": len(images)}
+
+
+RENDER_SETS = ("templeRing", "templeSparseRing", "fox", "fern")
+
+
+def compare_renders(base: Path, new: Path, triplets: int) -> dict:
+    """Max |new − base| per set of eval-style renders with the same weights (the quick PSNR check)."""
+    import numpy as np
+
+    out = {}
+    files = {}
+    for name, tree in (("base", base), ("new", new)):
+        files[name] = Path(f"/tmp/bench_speed_renders_{name}.npz")
+        _spawn(tree, "renders", ["--renders-out", str(files[name]), "--triplets", str(triplets)])
+    a, b = np.load(files["base"]), np.load(files["new"])
+    psnr: dict[str, dict[str, list[float]]] = {}
+    for key in a.files:
+        if key.startswith("target:"):
+            continue
+        out[key] = float(np.abs(a[key] - b[key]).max())
+        target = a[f"target:{key}"]
+        for tree, imgs in (("base", a), ("new", b)):
+            mse = float(np.mean((np.clip(imgs[key], 0, 1) - np.clip(target, 0, 1)) ** 2))
+            psnr.setdefault(key.rsplit("_", 1)[0], {}).setdefault(tree, []).append(-10 * np.log10(max(mse, 1e-12)))
+    mean_psnr = {s: {t: float(np.mean(v)) for t, v in d.items()} for s, d in psnr.items()}
+    return {"max_abs_diff": out, "worst": max(out.values()) if out else None, "psnr_db": mean_psnr}
+
+
 def run_worker(args) -> int:
     import pipelines
     import pointweave
@@ -155,8 +209,10 @@ def run_worker(args) -> int:
         res = worker_flythrough(args.k, args.frames)
     elif args.worker == "frame1080":
         res = worker_frame1080()
+    elif args.worker == "renders":
+        res = worker_renders(args.renders_out, args.triplets)
     else:
-        res = worker_encode(args.repeats)
+        res = worker_encode(args.repeats, args.encode_sizes)
     res["tree"] = where
     print("RESULT " + json.dumps(res))
     return 0
@@ -183,7 +239,16 @@ def _better(a: dict | None, b: dict, key) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--worker", choices=("flythrough", "frame1080", "encode"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=("flythrough", "frame1080", "encode", "renders"), help=argparse.SUPPRESS)
+    ap.add_argument("--renders-out", help=argparse.SUPPRESS)
+    ap.add_argument("--encode-sizes", nargs="+", default=["512x512"], choices=sorted(ENCODE_SIZES),
+                    help=argparse.SUPPRESS)
+    ap.add_argument("--new-only-encode", nargs="*", default=["1024x768"], choices=sorted(ENCODE_SIZES),
+                    help="encode sizes timed in the new tree only (b964403 needs ~15 GB for a 1024x768 pair: "
+                         "its window attention materializes every score matrix)")
+    ap.add_argument("--triplets", type=int, default=3, help="eval triplets per real set for --compare-renders")
+    ap.add_argument("--compare-renders", action="store_true",
+                    help="only: eval-style renders of the four real sets, base vs new, max |difference|")
     ap.add_argument("--base", type=Path, default=Path("/work/base_b964403"))
     ap.add_argument("--new", type=Path, default=REPO)
     ap.add_argument("--k", nargs="+", type=int, default=[5, 20])
@@ -195,13 +260,21 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         return run_worker(args)
+    if args.compare_renders:
+        res = compare_renders(args.base, args.new, args.triplets)
+        print(json.dumps(res))
+        for key, d in res["max_abs_diff"].items():
+            print(f"{key:<24} max |new - base| {d:.2e}")
+        for name, d in res["psnr_db"].items():
+            print(f"{name:<18} PSNR base {d['base']:.4f} dB  new {d['new']:.4f} dB  diff {d['new'] - d['base']:+.4f}")
+        return 0
     trees = {"base": args.base, "new": args.new}
     best: dict[str, dict[str, dict | None]] = {w: {"base": None, "new": None}
                                                for w in ("flythrough", "frame1080", "encode") if w not in args.skip}
     keys = {"flythrough": lambda r: r[f"K{args.k[-1]}"]["render_ms"], "frame1080": lambda r: r["render_s"],
             "encode": lambda r: r["512x512"]["encode_s"]}
     extra = {"flythrough": ["--k", *map(str, args.k), "--frames", str(args.frames)], "frame1080": [],
-             "encode": ["--repeats", str(args.repeats)]}
+             "encode": ["--repeats", str(args.repeats), "--encode-sizes", "512x512"]}
     for rnd in range(args.rounds):
         for worker in best:
             for name in (("base", "new") if rnd % 2 == 0 else ("new", "base")):
@@ -217,6 +290,9 @@ def main(argv: list[str] | None = None) -> int:
                     best[worker][name] = res
                 else:
                     best[worker][name] = _better(best[worker][name], res, keys[worker])
+    if "encode" in best and args.new_only_encode:
+        res = _spawn(args.new, "encode", ["--repeats", "1", "--encode-sizes", *args.new_only_encode])
+        best["encode"]["new"].update({k: v for k, v in res.items() if k != "tree"})
     report = {"clock": "process_time, 1 thread", "rounds": args.rounds, "base": str(args.base), "new": str(args.new),
               "results": best}
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -250,8 +326,11 @@ def _table(report: dict, ks: list[int]) -> None:
         print(f"  1080p peak RSS MB: base {b['peak_rss_mb']:.0f}, new {n['peak_rss_mb']:.0f}")
     if "encode" in res:
         b, n = res["encode"]["base"], res["encode"]["new"]
-        for size in ("512x512", "1024x768"):
-            rows.append((f"encode 2 views {size} s", b[size]["encode_s"], n[size]["encode_s"]))
+        for size in ENCODE_SIZES:
+            if size in b and size in n:
+                rows.append((f"encode 2 views {size} s", b[size]["encode_s"], n[size]["encode_s"]))
+            elif size in n:
+                print(f"  encode 2 views {size}: new {n[size]['encode_s']:.2f} s (base not run)")
     for name, bv, nv in rows:
         print(f"{name:<34} {bv:>10.2f} {nv:>10.2f} {bv / nv:>8.2f}x")
 

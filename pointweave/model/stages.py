@@ -201,8 +201,7 @@ class RayFeatures:
         kw = {f.name: torch.cat([getattr(p, f.name) for p in parts], 1) for f in fields(cls)
               if f.name not in ("slots", "context")}
         slots = None if parts[0].slots is None else torch.cat([p.slots for p in parts])
-        context = None if any(p.context is None for p in parts) else torch.cat([p.context for p in parts], 1)
-        return cls(**kw, slots=slots, context=context)
+        return cls(**kw, slots=slots)  # W is joined by the caller, from retrieve()
 
 
 def attend(attention: RayPointAttention, points: PointSet, table: Tensor, target: TargetRays, near: Neighbours,

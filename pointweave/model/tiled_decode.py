@@ -143,7 +143,8 @@ def decode_tiled(dec: NAFDecoder, z: Tensor, w: Tensor, tile: int = 128, cues: T
     Hp, Wp = z.shape[-2:]
     levels = len(dec.encoders)
     align = 2 ** levels
-    x = torch.empty(z.shape[0], dec.phi_z.out_channels, Hp, Wp, dtype=torch.float32)
+    x = torch.empty(z.shape[0], dec.phi_z.out_channels, Hp, Wp, dtype=torch.float32,
+                    memory_format=torch.channels_last)
     for t in tiles(Hp, Wp, tile, align):
         y0, y1, x0, x1 = t
         zt = _halo(z, t) if c is None else torch.cat([_halo(z, t), _halo(c, t)], dim=1)
@@ -154,20 +155,25 @@ def decode_tiled(dec: NAFDecoder, z: Tensor, w: Tensor, tile: int = 128, cues: T
         for blk in enc:
             x = _block_tiled(blk, x, tile)
         skips.append(x)
-        x = down(x)  # 2×2 stride 2: tile-local; the output is a quarter of the input's pixels, twice the channels
+        h, w_ = x.shape[-2:]
+        low = torch.empty(x.shape[0], down.out_channels, h // 2, w_ // 2, dtype=x.dtype,
+                          memory_format=torch.channels_last)
+        for y0, y1, x0, x1 in tiles(h, w_, tile, 2):  # 2×2 stride 2 on even corners: tile-local
+            low[..., y0 // 2:y1 // 2, x0 // 2:x1 // 2] = down(x[..., y0:y1, x0:x1])
+        x = low
     for blk in dec.middle:
         x = _block_tiled(blk, x, tile)
     for up, de in zip(dec.ups, dec.decoders, strict=True):
-        skip = skips.pop()
+        skip = skips.pop()  # the skip is not needed after this sum: it takes the sum in place
         h, w_ = x.shape[-2:]
-        out = torch.empty_like(skip)
         for y0, y1, x0, x1 in tiles(h, w_, max(1, tile // 2)):  # 1×1 conv + pixel shuffle: tile-local
-            out[..., 2 * y0:2 * y1, 2 * x0:2 * x1] = up(x[..., y0:y1, x0:x1]) + skip[..., 2 * y0:2 * y1, 2 * x0:2 * x1]
+            skip[..., 2 * y0:2 * y1, 2 * x0:2 * x1] += up(x[..., y0:y1, x0:x1])
+        x = skip
         del skip
-        x = out
         for blk in de:
             x = _block_tiled(blk, x, tile)
     rgb = torch.empty(x.shape[0], dec.ending.out_channels, Hp, Wp, dtype=torch.float32)
+    del skips
     for t in tiles(Hp, Wp, tile):
         y0, y1, x0, x1 = t
         rgb[..., y0:y1, x0:x1] = _conv3_valid(dec.ending, _halo(x, t))
