@@ -367,6 +367,21 @@ def test_live_view_cross_fades_where_the_set_changes(source):
     assert np.abs(blended - mix).max() <= 1.0
 
 
+def test_the_live_point_budget_is_a_render_option_not_a_model_change(source):
+    from pointweave.model.budget import budget_setting
+    from pointweave.options import RenderOptions
+
+    before = source.model.cfg
+    live = LiveRenderer(source.model, source.scene, source.similarity, source.encode_size, source.capture_w2c,
+                        source.names, source.depth, source.cache, preset_points=source.preset_points,
+                        options=RenderOptions(K=7))
+    live.set_point_budget("stride8")
+    assert live.renderer.options == RenderOptions(K=7, point_budget=budget_setting("stride8"))
+    assert len(source.cache.items) == 0  # sets encoded with the old budget are dropped
+    live.set_point_budget(None)  # "preset": the options the model was loaded with
+    assert live.renderer.options == RenderOptions(K=7) and source.model.cfg is before
+
+
 def test_featured_ply_renders_live_and_through_the_render_button_path(scene_dir, tmp_path):
     from pipelines.cli import main
     from pipelines.render.flythrough import run_render
