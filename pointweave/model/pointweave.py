@@ -240,7 +240,7 @@ class PointWeave(nn.Module):
         rays = RayFeatures.join(feats)
         z = rays.z.reshape(B, H, W, C).permute(0, 3, 1, 2)
         wmap = torch.cat(wmaps, 1).reshape(B, H, W, -1).permute(0, 3, 1, 2)
-        del feats, wmaps  # the chunks, joined: not held through the decoder (a 1080p frame's peak memory)
+        del feats, wmaps, target, pix  # chunks (joined) and rays: not held through the decoder (1080p peak memory)
         cues = Cues.from_rays(rays, H, W)
         with timer("decoder"):
             rgb = decode(self.decoder, z, cues.decoder_input(entropy_scale(plan, rays.slots, H, W)), wmap)

@@ -31,7 +31,7 @@ from .tiled_decode import decode_fast, decode_tiled
 
 __all__ = ["TargetRays", "Neighbours", "RayFeatures", "Cues", "StageTimer", "point_table", "project",
            "find_neighbours", "attend", "retrieve", "entropy_scale", "decode", "pixel_chunks", "k_levels",
-           "adaptive_radius2", "NUM_CUES"]
+           "adaptive_radius2", "NUM_CUES", "TILED_DECODE_PIXELS"]
 
 NUM_CUES = 5  # depth, point-attention mass, entropy, top-2 gap, perpendicular distance
 
@@ -317,6 +317,7 @@ def entropy_scale(plan: RenderPlan, slots: Tensor | None, height: int, width: in
 
 # ---------------------------------------------------------------------------------------------- decode
 TILED_DECODE_PIXELS = 1 << 19  # frames above this decode in tiles (bounded memory: 1080p within 1.5 GB)
+
 
 
 def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor) -> Tensor:

@@ -10,11 +10,10 @@ these compute the same function (tested ≤ 1e-5) faster and, tiled, in bounded 
 * :func:`decode_tiled`: every level processed tile by tile with a one-pixel halo where a 3×3
   convolution needs it (zero where the halo falls outside the frame, as the whole-frame
   convolution's padding); the down/up-sampling convolutions are tile-local. The simplified
-  channel attention (SCA) of each NAFBlock pools the whole frame: a first pass over the tiles
-  computes the gated features (kept in the block's output buffer, which has their width) and
-  accumulates their pool (float64 sums), a second pass applies it and finishes the block. Only
-  the block's input and output exist at full size, so a 1920×1080 frame fits where the
-  whole-frame decoder needed ~2.5 GB for its intermediates.
+  channel attention (SCA) of each NAFBlock pools the whole frame: a first pass over bands of
+  rows accumulates the pool of the gated features (float64 sums), a second pass recomputes them
+  and finishes the block in place. Only one full-size buffer per level exists, so a 1920×1080
+  frame fits where the whole-frame decoder needed ~2.5 GB for its intermediates.
 """
 
 from __future__ import annotations
@@ -105,30 +104,35 @@ def _conv3_valid(conv, x: Tensor) -> Tensor:
 
 
 def _block_tiled(blk: NAFBlock, x: Tensor, size: int) -> Tensor:
-    h, w = x.shape[-2:]
-    ts = tiles(h, w, size)
+    """``blk(x)`` in place, in bands of full rows (about ``size``² pixels each), in two passes.
 
-    def gated(t: tuple[int, int, int, int]) -> Tensor:
-        y0, y1, x0, x1 = t
-        ya, yb, xa, xb = max(y0 - 1, 0), min(y1 + 1, h), max(x0 - 1, 0), min(x1 + 1, w)
-        a = blk.conv1(_ln(blk.norm1, x[..., ya:yb, xa:xb]))
+    Pass 1 accumulates the SCA's whole-frame pool of the gated features; pass 2 recomputes them band by
+    band and overwrites the band with the block's output. A band's 3×3 convolution reads one row above
+    and below: the row below is not yet overwritten, the row above is kept from before its band was.
+    One full-size buffer per block (the input): a 1920×1080 frame's decoder fits in 1.5 GB.
+    """
+    h, w = x.shape[-2:]
+    rows = max(1, min(h, size * size // max(w, 1)))
+    bands = [(y0, min(h, y0 + rows)) for y0 in range(0, h, rows)]
+
+    def gated(y0: int, y1: int, top: Tensor | None) -> Tensor:
+        ya, yb = max(y0 - 1, 0), min(y1 + 1, h)
+        part = x[..., ya:yb, :] if top is None or y0 == 0 else torch.cat([top, x[..., y0:yb, :]], dim=-2)
+        a = blk.conv1(_ln(blk.norm1, part))
         # conv2 pads conv1's *output* with zeros: the halo outside the frame is zero, not conv1 of anything
-        a = F.pad(a, (xa - (x0 - 1), (x1 + 1) - xb, ya - (y0 - 1), (y1 + 1) - yb))
+        a = F.pad(a, (1, 1, ya - (y0 - 1), (y1 + 1) - yb))
         return _gate(_conv3_valid(blk.conv2, a))
 
     total = torch.zeros(x.shape[0], blk.conv3.in_channels, dtype=torch.float64)
-    # the gated features have the block's width, so they are parked in the output buffer between the passes
-    out = torch.empty_like(x)
-    for t in ts:  # pass 1: the gated features and the SCA's global average pool over the whole frame
-        y0, y1, x0, x1 = t
-        g = gated(t)
-        total += g.sum((2, 3), dtype=torch.float64)
-        out[..., y0:y1, x0:x1] = g
+    for y0, y1 in bands:  # pass 1: the SCA's global average pool over the whole frame
+        total += gated(y0, y1, None).sum((2, 3), dtype=torch.float64)
     sca = blk.sca[1]((total / (h * w)).to(x.dtype)[..., None, None])
-    for t in ts:  # pass 2: the rest of the block, tile by tile (1×1 convolutions only: no halo)
-        y0, y1, x0, x1 = t
-        out[..., y0:y1, x0:x1] = _ffn_tail(blk, x[..., y0:y1, x0:x1], out[..., y0:y1, x0:x1] * sca)
-    return out
+    top = None
+    for y0, y1 in bands:  # pass 2: the block, band by band, in place
+        g = gated(y0, y1, top) * sca
+        top = x[..., y1 - 1:y1, :].clone()  # this band's last input row: the next band's upper halo
+        x[..., y0:y1, :] = _ffn_tail(blk, x[..., y0:y1, :], g)
+    return x
 
 
 @torch.no_grad()
