@@ -172,7 +172,7 @@ def fill_near_far(scene: Scene, points: SparsePoints, config: NearFarConfig | No
     """Set near/far of the views that have none from the points they observe; returns how many were set."""
     bounds = near_far_for_views(scene.w2c_array(), [points.visible(v) for v in range(len(scene.views))], config)
     filled = 0
-    for view, nf in zip(scene.views, bounds):
+    for view, nf in zip(scene.views, bounds, strict=True):
         if nf is not None and (view.near is None or view.far is None):
             view.near, view.far = nf
             filled += 1

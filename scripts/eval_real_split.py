@@ -49,7 +49,8 @@ def table(results: dict, sizes: list[int], names: list[str], columns: list[str])
     lines = []
     for size in sizes:
         key = str(size)
-        lines += [f"**{size}×{size}**, PSNR dB (SSIM, sharpness = Laplacian variance render / photo), neighbour-view triplets (gap 2)", "",
+        lines += [f"**{size}×{size}**, PSNR dB (SSIM, sharpness = Laplacian variance render / photo), "
+                  "neighbour-view triplets (gap 2)", "",
                   "| capture | entries | " + " | ".join(columns) + " |",
                   "|---|---|" + "---|" * len(columns)]
         for name in names + ["(mean)"]:
