@@ -172,16 +172,21 @@ def test_colmap_database_without_a_model_is_mapped(tmp_path):
     project = tmp_path / "proj"
     write_photo_folder(0, project / "images", num_photos=8, size=(120, 160))
     db = project / "database.db"
-    pycolmap.extract_features(db, project / "images", device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = 1  # deterministic, as a user's COLMAP project would be one fixed database
+    pycolmap.extract_features(db, project / "images", camera_mode=pycolmap.CameraMode.SINGLE,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = 1
+    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     before = db.read_bytes()
     found = detect(project)
     assert found.format == "colmap" and found.candidates[0].tier == 1
     from ingest.photos import SfMConfig
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
         scene, report = ingest_any(project, tmp_path / "out", sfm=SfMConfig(progress=False, num_threads=1))
-    assert report.format == "colmap" and report.details["matching"] == "database"
+    assert report.format == "colmap" and report.details["matching"] == "database", [str(w.message) for w in said]
     assert len(scene) >= 3
     assert db.read_bytes() == before  # the user's project is never written to

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wall time (default) or process CPU time (steadier on a busy machine; use 1 thread)")
     parser.add_argument("--no-growth", action="store_true", help="skip the cost-growth sweeps")
     parser.add_argument("--quick", action="store_true", help="a seconds-long grid (64², K 5 20, cpu, 1 repeat)")
-    parser.add_argument("--budget-ms", type=number_in(float, 0, 1e7, low_open=True), default=None, metavar="MS",
+    parser.add_argument("--budget-ms", type=number_in(float, 0, 1e12, low_open=True), default=None, metavar="MS",
                         help="print the most accurate setting whose render time per frame is <= MS")
     parser.add_argument("--from", dest="from_json", default=None, metavar="BENCH_JSON",
                         help="with --budget-ms: choose from a previous bench.json instead of measuring")
