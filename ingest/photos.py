@@ -87,6 +87,11 @@ class SfMConfig:
     # model. Measured (scripts/bench_registration.py): cake 2/8 -> 8/8; captures that register
     # fully never pay for it.
     wide_baseline_retry: bool = True
+    # ... but not after an exhaustive first pass over more photos than this: dorm_room (100 photos,
+    # exhaustive) went 76 -> 78 registered for 70 extra minutes of mapping (wall, loaded machine; the
+    # whole first ingest took 2) and a mean reprojection error of 0.65 -> 1.06 px. After a sequential
+    # first pass the wide pass matches exhaustively, which is what rescues such captures (south_building).
+    wide_baseline_max_exhaustive: int = 60
     # A final bundle adjustment that also refines the principal point, for cameras shared by at
     # least this many registered photos (0: never). templeRing (47 photos, true principal point
     # 18 px off-centre): median rotation error 0.78° -> 0.19°; templeSparseRing (16 photos) would go
@@ -566,7 +571,8 @@ def map_with_retries(db: Path, features_db: Path, image_dir: Path, work: Path, p
     ``features_db`` while photos are left out; the model with the most registered photos."""
     with report.stage("map"):
         best = _map(db, image_dir, work, len(prepared), config, report)
-    if config.wide_baseline_retry and (best is None or best.num_reg_images() < len(prepared)):
+    worth_it = mode != "exhaustive" or len(prepared) <= config.wide_baseline_max_exhaustive
+    if config.wide_baseline_retry and worth_it and (best is None or best.num_reg_images() < len(prepared)):
         with report.stage("map"):
             wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)
         if wide is not None and (best is None or wide.num_reg_images() > best.num_reg_images()):

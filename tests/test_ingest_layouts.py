@@ -133,3 +133,22 @@ def test_in_memory_exif_orientation_fixture_is_rotated():
     exif[0x0112] = 6
     Image.new("RGB", (40, 20)).save(buf, format="JPEG", exif=exif.tobytes())
     assert Image.open(io.BytesIO(buf.getvalue())).getexif()[0x0112] == 6
+
+
+@pytest.mark.parametrize("mode, photos, runs", [("exhaustive", 8, True), ("exhaustive", 60, True),
+                                                ("exhaustive", 61, False), ("sequential", 100, True)])
+def test_wide_baseline_pass_only_where_it_pays(monkeypatch, mode, photos, runs):
+    import ingest.photos as P
+
+    class Model:
+        def num_reg_images(self):
+            return photos - 1  # one photo left out
+
+    calls = []
+    monkeypatch.setattr(P, "_map", lambda *a, **k: Model())
+    monkeypatch.setattr(P, "_wide_baseline_pass", lambda *a, **k: calls.append(mode) or Model())
+    from ingest.report import IngestReport
+
+    P.map_with_retries(None, None, None, None, [None] * photos, mode, SfMConfig(progress=False),
+                       IngestReport(source="x", format="photos"))
+    assert bool(calls) == runs
