@@ -3,14 +3,16 @@
 The plain PyTorch path (:class:`~.attention.RayPointAttention`, :func:`~.retrieval.retrieve_context`)
 stays the reference and the only path with autograd; this one computes the same values (to
 float32 rounding, tested ≤ 1e-5) for a chunk of rays in one pass without the (rays × K ×
-features) tensors, which is what the reference's time went into (elementwise passes over
-~100 MB per chunk, measured with torch.profiler: mul/add/copy/cat/sin/cos ≈ 75 % of it).
+features) tensors, which is what the reference's time went into: elementwise passes over the
+≈ 16 MB γ(g), γ(h) tensors of each chunk (torch.profiler, a whole 256² K = 20 render at b964403:
+mul/add/copy/cat/sin/cos 49 % of its CPU time).
 
-Why C over ``torch.compile``: measured at 256², K = 20, templeRing, 1 thread (CPU time per frame):
-reference attention + retrieval 0.76 s; this kernel 0.06 s (see the module's commit message and
-``scripts/bench_speed.py``); inductor needs a C++ toolchain run per new shape (K, chunk tail,
-adaptive-K groups all change shapes) and tens of seconds of compilation at first use, while this
-builds in about a second (:mod:`.kernels`). numba is not installed and would add a dependency.
+Why C over ``torch.compile``, by measurement (templeRing, shipped weights, one 2048-ray chunk at
+K = 20, 1 thread, CPU time): eager reference 16.9 ms, ``torch.compile`` (inductor, CPU) 18.3 ms
+after a first call that took 14 s of CPU and 10 minutes of wall time on this loaded machine (and
+compiles again for every new shape: K, the chunk tail, adaptive-K groups), this kernel 4.6 ms.
+It builds in about a second (:mod:`.kernels`). numba is not installed and would add a dependency.
+Per frame (``scripts/bench_speed.py``): attention + retrieval 531 ms (b964403) -> 148 ms at K = 20.
 """
 
 from __future__ import annotations
@@ -124,8 +126,8 @@ def fused_attention(attention: RayPointAttention, origins: Tensor, dirs: Tensor,
                          attention.pe_dir.num_freqs, len(views) if retrieval is not None else 0, H, W,
                          int(retrieval is not None), V], dtype=torch.int64)
     fl = torch.tensor([_first_freq(attention.pe_len), _first_freq(attention.pe_off), _first_freq(attention.pe_dir),
-                       float(attention.f_theta.bias.detach()[0]), float(attention.bg_score.detach()), attention.cfg.weight_eps, clip,
-                       1e-6], dtype=torch.float32)
+                       float(attention.f_theta.bias.detach()[0]), float(attention.bg_score.detach()),
+                       attention.cfg.weight_eps, clip, 1e-6], dtype=torch.float32)
     ptrs = [t.data_ptr() for t in (ints, fl, o, d, ex_, ey_, idx_, valid_, pos, nrm, table, wf, Wu, bu, bgv, images,
                                    logd, camK, camW, views, z, cues, alpha, alpha_bg, count, wmap)]
 
