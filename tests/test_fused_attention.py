@@ -122,3 +122,14 @@ def test_a_failed_build_warns_once_and_returns_none(monkeypatch, tmp_path):
     assert len(record) == 1
     monkeypatch.setenv(kernels.DISABLE_ENV, "1")
     assert kernels.load("other", "int f(void) { return 1; }", {}) is None
+
+
+def test_no_compiler_is_one_warning_for_every_kernel(monkeypatch, tmp_path):
+    monkeypatch.setenv("POINTWEAVE_KERNEL_CACHE", str(tmp_path))
+    monkeypatch.setattr(kernels, "_loaded", {})
+    monkeypatch.setattr(kernels, "_warned", set())
+    monkeypatch.setattr(kernels, "_compiler", lambda: None)
+    with pytest.warns(RuntimeWarning, match="no C compiler") as record:
+        assert kernels.load("a", "int f(void) { return 1; }", {}) is None
+        assert kernels.load("b", "int g(void) { return 2; }", {}) is None
+    assert len(record) == 1

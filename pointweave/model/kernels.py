@@ -41,6 +41,7 @@ _FLAGS = ["-O3", "-shared", "-fPIC", "-std=gnu11", "-fno-math-errno"]
 _lock = threading.Lock()
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _warned: set[str] = set()
+_NO_COMPILER = "no C compiler"
 
 
 def cache_dir() -> Path:
@@ -72,9 +73,12 @@ def _arch_flags(cc: str) -> list[str]:
 
 
 def _warn_once(name: str, why: str) -> None:
-    if name not in _warned:
-        _warned.add(name)
-        warnings.warn(f"pointweave: C kernel {name!r} unavailable ({why}); using the PyTorch path", RuntimeWarning,
+    """One warning per failing kernel; one in all when the cause is shared (no compiler)."""
+    key = "*" if why.startswith(_NO_COMPILER) else name
+    if key not in _warned:
+        _warned.add(key)
+        what = "C kernels" if key == "*" else f"C kernel {name!r}"
+        warnings.warn(f"pointweave: {what} unavailable ({why}); using the PyTorch paths", RuntimeWarning,
                       stacklevel=3)
 
 
@@ -104,7 +108,7 @@ def load(name: str, source: str, signatures: dict[str, tuple], flags: tuple[str,
 def _build(name: str, source: str, flags: list[str]) -> ctypes.CDLL:
     cc = _compiler()
     if cc is None:
-        raise RuntimeError("no C compiler (gcc/cc/clang) on PATH")
+        raise RuntimeError(f"{_NO_COMPILER} (gcc/cc/clang) on PATH")
     arch = _arch_flags(cc)
     version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
     cmd_flags = _FLAGS + flags + arch
