@@ -76,7 +76,7 @@ def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, con
     report.images_found = len(names)
     report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
     previous = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 0 if config.verbose else 2
+    pycolmap.logging.minloglevel = 0 if config.verbose else 3  # as in ingest.photos.reconstruct
     try:
         with tempfile.TemporaryDirectory(prefix="pointweave-sfm-") as tmp:
             work = Path(tmp)

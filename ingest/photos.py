@@ -533,7 +533,9 @@ def reconstruct(
     report.images_found = len(paths)
     report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
     previous_log_level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 0 if config.verbose else 2  # COLMAP logs every image otherwise
+    # COLMAP logs every image otherwise, and its ERROR lines ("Failed to create any sparse model") are
+    # conditions this module handles and reports in its own one line
+    pycolmap.logging.minloglevel = 0 if config.verbose else 3
     try:
         return _reconstruct(paths, out, config, overwrite, report, source, ordered, groups)
     finally:
