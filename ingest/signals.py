@@ -11,9 +11,9 @@ from __future__ import annotations
 import signal
 import threading
 
-import pycolmap  # noqa: F401  (imported here, once, so the signal handlers can be put back below)
-
 __all__ = ["restore_signal_handlers"]
+
+_SIGNALS = {signal.SIGTERM, signal.SIGINT}
 
 
 def restore_signal_handlers() -> None:
@@ -26,4 +26,16 @@ def restore_signal_handlers() -> None:
                 signal.signal(sig, handler)
 
 
-restore_signal_handlers()
+# SIGTERM/SIGINT are held (blocked, not lost) while pycolmap loads: between glog installing its handler
+# and the line below putting Python's back, a SIGTERM printed glog's native stack trace and exited -15
+# (1 of 5 SIGTERMs sent 5 % into an ingest, tests/test_ingest_interrupt.py). Unblocked, a held signal
+# reaches Python's handler. Threads pycolmap starts meanwhile keep them blocked, so signals go to the
+# main thread.
+_main = threading.current_thread() is threading.main_thread()
+_held = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if _main else None
+try:
+    import pycolmap  # noqa: F401, E402  (imported here, once, so the signal handlers can be put back)
+finally:
+    restore_signal_handlers()
+    if _held is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, _held)

@@ -45,9 +45,11 @@ def test_sigterm_at_any_stage_is_one_line_or_a_complete_scene(photos, tmp_path):
         time.sleep(total * fraction)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=600)
-        assert proc.returncode in (0, 130), (fraction, proc.returncode, err[-500:])
+        # -2: Python ended itself with SIGINT after the one line (a KeyboardInterrupt in the teardown of a
+        # start-up cut short); a shell reports it as 130 like the rest
+        assert proc.returncode in (0, 130, -2), (fraction, proc.returncode, err[-500:])
         assert "***" not in err and "Traceback" not in err  # glog's "*** SIGTERM received" / Python's
-        if proc.returncode == 130:
+        if proc.returncode != 0:
             assert not out.exists()
             assert len([ln for ln in err.splitlines() if "interrupted" in ln]) == 1
         else:
