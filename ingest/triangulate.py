@@ -168,12 +168,20 @@ def triangulate_known_poses(scene: Scene, config: TriangulationConfig | None = N
     return SparsePoints(xyz, [np.concatenate(o) if o else np.zeros(0, np.int64) for o in observed])
 
 
-def fill_near_far(scene: Scene, points: SparsePoints, config: NearFarConfig | None = None) -> int:
-    """Set near/far of the views that have none from the points they observe; returns how many were set."""
-    bounds = near_far_for_views(scene.w2c_array(), [points.visible(v) for v in range(len(scene.views))], config)
+def fill_near_far(scene: Scene, points: SparsePoints, config: NearFarConfig | None = None,
+                  replace: bool = False) -> int:
+    """Set near/far of the views that have none from the points they observe; returns how many were set.
+
+    With ``replace``, bounds a view already has (e.g. a dataset's bounding box) are replaced too, but
+    only where the view itself sees at least ``config.min_points`` points.
+    """
+    config = config or NearFarConfig()
+    visible = [points.visible(v) for v in range(len(scene.views))]
+    bounds = near_far_for_views(scene.w2c_array(), visible, config)
     filled = 0
-    for view, nf in zip(scene.views, bounds, strict=True):
-        if nf is not None and (view.near is None or view.far is None):
+    for view, nf, seen in zip(scene.views, bounds, visible, strict=True):
+        missing = view.near is None or view.far is None
+        if nf is not None and (missing or (replace and len(seen) >= config.min_points)):
             view.near, view.far = nf
             filled += 1
     return filled

@@ -128,3 +128,19 @@ def test_an_import_without_bounds_gets_them_and_its_points(tmp_path):
     assert all(v.near is not None and v.near < PLANE_Z < v.far for v in out_scene.views)
     assert (tmp_path / "out" / "sparse_points.npz").is_file()
     assert report.details["triangulated"]["views_given_near_far"] == len(out_scene.views)
+
+
+def test_replace_takes_point_bounds_only_where_a_view_sees_enough(tmp_path):
+    scene = _plane_scene(tmp_path)
+    for view in scene.views:
+        view.near, view.far = 0.01, 1000.0  # a loose "bounding box"
+    points = triangulate_known_poses(scene, progress=False)
+    assert fill_near_far(scene, points) == 0  # without replace, given bounds stay
+    assert all(v.near == 0.01 for v in scene.views)
+    assert fill_near_far(scene, points, replace=True) == len(scene.views)
+    assert all(0.01 < v.near < PLANE_Z < v.far < 1000.0 for v in scene.views)
+    tight = SparsePoints(points.xyz, [points.observed[0]] + [points.observed[0][:3]] * (len(scene.views) - 1))
+    for view in scene.views:
+        view.near, view.far = 0.01, 1000.0
+    assert fill_near_far(scene, tight, replace=True) == 1  # only view 0 sees >= min_points itself
+    assert scene.views[0].near > 0.01 and all(v.near == 0.01 for v in scene.views[1:])

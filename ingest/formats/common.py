@@ -75,6 +75,12 @@ class ImportOptions:
     triangulate: bool = True
 
 
+# Importers whose own bounds are a bounding box, looser than the points a view sees: their views take
+# triangulated bounds where they see enough points. Middlebury, 256², 10 triplets, shipped weights:
+# templeRing 24.09 -> 24.31 dB, templeSparseRing 16.71 -> 16.94 dB
+POINT_BOUNDS_OVER_DATASET = ("middlebury",)
+
+
 def sorted_images(folder: Path) -> list[Path]:
     from pointweave.images import IMAGE_SUFFIXES
 
@@ -105,24 +111,27 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
             scene = write_scene(tmp, posed, provenance, max_size=options.working_size, progress=options.progress,
                                 skip=report.skip)
         report.images_registered = len(scene)
-        if options.triangulate and any(v.near is None or v.far is None for v in scene.views):
+        prefer_points = provenance.get("importer") in POINT_BOUNDS_OVER_DATASET
+        if options.triangulate and (prefer_points or any(v.near is None or v.far is None for v in scene.views)):
             with report.stage("triangulate"):
-                _triangulate_near_far(scene, tmp, report, options)
+                _triangulate_near_far(scene, tmp, report, options, replace=prefer_points)
         report.save(tmp)
     return Scene.load(out), report
 
 
-def _triangulate_near_far(scene: Scene, folder: Path, report: IngestReport, options: ImportOptions) -> None:
+def _triangulate_near_far(scene: Scene, folder: Path, report: IngestReport, options: ImportOptions,
+                          replace: bool = False) -> None:
     """Near/far for the views without from points triangulated with the known poses; the points are
     kept beside the Scene (``sparse_points.npz``)."""
     from ..triangulate import POINTS_FILE, fill_near_far, triangulate_known_poses
 
     points = triangulate_known_poses(scene, progress=options.progress)
-    filled = fill_near_far(scene, points, options.near_far)
+    filled = fill_near_far(scene, points, options.near_far, replace=replace)
     report.num_points = len(points.xyz)
     report.details["triangulated"] = {"points": len(points.xyz), "views_given_near_far": filled}
-    if filled < len(scene.views):
-        report.warn(f"{report.source}: {len(scene.views) - filled} of {len(scene.views)} views see too few "
+    unset = sum(v.near is None or v.far is None for v in scene.views)
+    if unset:
+        report.warn(f"{report.source}: {unset} of {len(scene.views)} views see too few "
                     "triangulated points; their near/far stay unset (the model's default depth range)")
     points.save(folder / POINTS_FILE)
     scene.save(folder)
