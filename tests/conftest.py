@@ -31,3 +31,13 @@ def shared_data() -> Path:
     if not SHARED_DATA.exists():
         pytest.skip(f"{SHARED_DATA} not found: real photo sets are only present beside the CI checkout")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def synth_photo_folder(tmp_path_factory) -> Path:
+    """8 procedural photos (160x120, seed 0) that SfM registers: a photo folder for ingest tests."""
+    from synth.scenes import write_photo_folder
+
+    folder = tmp_path_factory.mktemp("synth_photos")
+    write_photo_folder(0, folder, num_photos=8, size=(120, 160))
+    return folder

@@ -21,27 +21,18 @@ def _ingest(photos: Path, out: Path) -> subprocess.Popen:
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
 
 
-@pytest.fixture(scope="module")
-def photos(tmp_path_factory):
-    from synth.scenes import write_photo_folder
-
-    folder = tmp_path_factory.mktemp("photos")
-    write_photo_folder(0, folder, num_photos=8, size=(120, 160))
-    return folder
-
-
 @pytest.mark.slow
-def test_sigterm_at_any_stage_is_one_line_or_a_complete_scene(photos, tmp_path):
+def test_sigterm_at_any_stage_is_one_line_or_a_complete_scene(synth_photo_folder, tmp_path):
     from pointweave.scene import Scene
 
     start = time.monotonic()
-    proc = _ingest(photos, tmp_path / "full")
+    proc = _ingest(synth_photo_folder, tmp_path / "full")
     proc.communicate(timeout=600)
     total = time.monotonic() - start
     assert proc.returncode == 0
     for k, fraction in enumerate((0.05, 0.3, 0.6, 0.85, 1.1)):
         out = tmp_path / f"scene{k}"
-        proc = _ingest(photos, out)
+        proc = _ingest(synth_photo_folder, out)
         time.sleep(total * fraction)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=600)

@@ -98,33 +98,25 @@ def test_min_registered_is_checked(bad):
         SfMConfig(min_registered=bad)
 
 
-@pytest.fixture(scope="module")
-def photos(tmp_path_factory):
-    from synth.scenes import write_photo_folder
-
-    folder = tmp_path_factory.mktemp("photos")
-    write_photo_folder(0, folder, num_photos=8, size=(120, 160))
-    return folder
-
-
 @pytest.mark.slow
-def test_demanding_more_registered_photos_than_exist_fails_in_one_line(photos, tmp_path):
+def test_demanding_more_registered_photos_than_exist_fails_in_one_line(synth_photo_folder, tmp_path):
     from ingest.photos import ingest_photos
 
     with pytest.raises(IngestError, match=r"fewer than --min-registered asks \(9\)") as err:
-        ingest_photos(photos, tmp_path / "scene", SfMConfig(progress=False, num_threads=1, min_registered=9))
+        config = SfMConfig(progress=False, num_threads=1, min_registered=9)
+        ingest_photos(synth_photo_folder, tmp_path / "scene", config)
     assert "\n" not in str(err.value)
     assert list(tmp_path.iterdir()) == []  # nothing half-written
 
 
 @pytest.mark.slow
-def test_nested_camera_folders_get_their_own_intrinsics(photos, tmp_path):
+def test_nested_camera_folders_get_their_own_intrinsics(synth_photo_folder, tmp_path):
     import warnings
 
     from ingest import ingest_any
 
     rig = tmp_path / "rig"
-    for k, path in enumerate(sorted(photos.iterdir())):
+    for k, path in enumerate(sorted(synth_photo_folder.iterdir())):
         target = rig / ("cam_a" if k % 2 == 0 else "cam_b") / path.name
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(path.read_bytes())
