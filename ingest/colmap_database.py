@@ -1,8 +1,11 @@
 """A COLMAP project with ``database.db`` but no sparse model: map it here (pycolmap), keep its features.
 
 The database is copied into the work folder first (the user's project is never written to). Its
-matches are used as they are when it has verified pairs, else its features are matched here; then
-the same mapping, retries and finish as a photo folder (:mod:`ingest.photos`).
+features are checked (:mod:`ingest.colmap_features`): images without usable ones get SIFT extracted
+here, and a database with none is refused in one line (the ingest then falls back to the photos).
+Its matches are used as they are when it has verified pairs covering every image; otherwise the
+pairs it lacks are matched here (COLMAP skips the pairs the database holds). Then the same mapping,
+retries and finish as a photo folder (:mod:`ingest.photos`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import pycolmap
 
 from pointweave.atomic import check_output
 
+from .colmap_features import DatabaseFeatures, read_features, repair_features
 from .errors import IngestError
 from .names import natural_sorted
 from .photos import SfMConfig, _match, _Prepared, choose_matching, finish_sfm, map_with_retries
@@ -72,6 +76,10 @@ def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, con
     names, keypoints, pairs = database_images(db)
     if not keypoints:
         raise IngestError(f"{db}: the COLMAP database holds no features; ingest the photos instead")
+    features = read_features(db)
+    if not features.usable:
+        raise IngestError(f"{db}: none of its {len(names)} images has features that can be matched (first: "
+                          f"{features.first_unusable()}); ingest the photos instead")
     report = IngestReport(source=str(db), format="colmap")
     report.images_found = len(names)
     report.options = {k: v for k, v in asdict(config).items() if k not in ("progress", "verbose")}
@@ -89,6 +97,7 @@ def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, con
             if len(prepared) < 2:
                 raise IngestError(f"{db}: holds {len(prepared)} image(s); SfM needs at least 2")
             mode = choose_matching([p.source for p in prepared], config)
+            _usable_features(db, work_db, root, features, config, report)
             features_db = work / "features.db"  # the wide-baseline pass matches again from here
             shutil.copy2(work_db, features_db)
             database = pycolmap.Database.open(features_db)
@@ -98,14 +107,36 @@ def map_database(folder: Path, db: Path, root: Path, out: str | os.PathLike, con
             finally:
                 database.close()
             report.details["database_pairs"] = pairs
-            if pairs:
+            unmatched = features.never_matched()
+            if pairs and not unmatched and not features.unusable:
                 report.details["matching"] = "database"
             else:
+                # features only, or matches that leave images out: match the pairs the database lacks
+                report.details["database_unmatched_images"] = len(unmatched) + len(features.unusable)
                 with report.stage("match"):
                     _match(work_db, work, prepared, mode, config, report)
+                if pairs:
+                    report.details["matching"] = f"database + {mode}"
             best = map_with_retries(work_db, features_db, root, work, prepared, mode, config, report)
             return finish_sfm(best, prepared, root, work, out, config, overwrite, report, str(folder),
                               report.details.get("matching", mode))
     finally:
         pycolmap.logging.minloglevel = previous
         restore_signal_handlers()
+
+
+def _usable_features(db: Path, work_db: Path, root: Path, features: DatabaseFeatures, config: SfMConfig,
+                     report: IngestReport) -> None:
+    """SIFT extracted here (in the work copy) for the images whose features cannot be matched."""
+    if not features.unusable:
+        return
+    report.warn(f"{db}: {len(features.unusable)} of {len(features.names)} images have no usable features "
+                f"(first: {features.first_unusable()}); extracting SIFT for them here")
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = config.num_threads
+    extraction.max_image_size = config.max_image_size
+    extraction.sift.max_num_features = config.max_num_features
+    extraction.sift.peak_threshold = config.peak_threshold
+    with report.stage("extract"):
+        repair_features(work_db, root, features, extraction)
+    report.details["database_features_extracted"] = len(features.unusable)
