@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipelines.cli.scenes import scene_for
+    from pipelines.cli.scenes import INGEST_MORE, scene_for, too_few_views
     from pipelines.training.adapt import AdaptConfig, adapt
     from pointweave.atomic import check_output
     from pointweave.checkpoint import save_checkpoint
@@ -43,6 +43,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         raise PointWeaveError(f"--holdout must be comma-separated view indices, got {args.holdout!r}") from None
     scene = scene_for(Path(args.scene), out.parent / ".pointweave_scenes")
+    keep = len(set(range(len(scene))) - set(holdout))
+    need = AdaptConfig().num_context + 1
+    if keep < need:  # before the model loads: the job cannot run
+        raise too_few_views(args.scene, keep, need, f"adapt ({need - 1} context views and a target, outside "
+                            "--holdout)", f"hold out fewer views {INGEST_MORE}")
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed)
     cfg = AdaptConfig(seconds=args.seconds, params=args.params, lr=args.lr, size=tuple(args.size),

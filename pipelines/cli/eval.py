@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -42,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from pipelines.cli.scenes import scene_for
+    from pipelines.cli.scenes import INGEST_MORE, scene_for, too_few_views
     from pipelines.evaluation.evaluate import (
         EvalConfig,
         evaluate_scene,
@@ -61,6 +62,21 @@ def run(args: argparse.Namespace) -> int:
     out = check_output(args.out, args.overwrite)
     if args.index and len(args.inputs) != 1:
         raise PointWeaveError("--index describes one scene; pass exactly one input with it")
+    # every scene and its index first: a scene too small fails before the model loads or anything is written
+    jobs = []
+    for raw in args.inputs:
+        path = Path(raw)
+        scene = scene_for(path, out.parent / ".pointweave_scenes")
+        if args.index:
+            index = load_index(args.index, scene)
+        else:
+            if len(scene) < args.gap + 1:
+                raise too_few_views(path, len(scene), args.gap + 1, f"eval --gap {args.gap} (context views "
+                                    f"{args.gap} apart and the targets between)",
+                                    f"lower --gap (2 needs 3 views) {INGEST_MORE}")
+            index = (photo_set_index(scene, gap=args.gap, step=args.step, max_entries=args.max_entries)
+                     if args.step else spread_index(scene, args.gap, args.max_entries))
+        jobs.append((path, scene, index))
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed, point_budget=args.point_budget, k_min=args.k_min)
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
@@ -74,29 +90,22 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     staging = out.with_name(f".{out.name}.partial")
     staging.mkdir(parents=True, exist_ok=True)
-    with torch.inference_mode():
-        for raw in args.inputs:
-            path = Path(raw)
-            scene = scene_for(path, out.parent / ".pointweave_scenes")
-            if args.index:
-                index = load_index(args.index, scene)
-            else:
-                index = (photo_set_index(scene, gap=args.gap, step=args.step, max_entries=args.max_entries)
-                         if args.step else spread_index(scene, args.gap, args.max_entries))
-            rows += evaluate_scene(model, scene, index, cfg, path.name, out_dir=staging, lpips=lpips,
-                                   device=args.device)
-    summary = summarize(rows)
-    from dataclasses import asdict
-
-    meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
-            "k_min": options.k_min, "point_budget": asdict(model.budget_for(options)),
-            "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
-            "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
-            "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
-    write_outputs(staging, rows, summary, meta)
+    try:
+        with torch.inference_mode():
+            for path, scene, index in jobs:
+                rows += evaluate_scene(model, scene, index, cfg, path.name, out_dir=staging, lpips=lpips,
+                                       device=args.device)
+        summary = summarize(rows)
+        meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
+                "k_min": options.k_min, "point_budget": dataclasses.asdict(model.budget_for(options)),
+                "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
+                "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
+                "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
+        write_outputs(staging, rows, summary, meta)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)  # nothing half-written (Ctrl-C, SIGTERM, a bad view)
+        raise
     if out.exists():
-        import shutil
-
         shutil.rmtree(out)
     staging.rename(out)
     print(format_table(summary))

@@ -23,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.scenes import require_context_views
     from pipelines.render.inputs import encode_input, save_points
     from pipelines.render.outputs import check_outputs
     from pipelines.render.report import new_stages
@@ -32,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() != ".ply":
         raise PlyError(f"{out}: the output must end in .ply")
     check_outputs([out, *sidecar_paths(out)], args.overwrite)
+    require_context_views(Path(args.input), args.context, "export-ply")
     cfg = config_from_args(args)
     stages = new_stages()
     scene_dir = Path(args.scene_dir) if args.scene_dir else out.with_name(out.stem + "_scene")

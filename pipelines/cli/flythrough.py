@@ -36,8 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pipelines.cli.scenes import require_context_views
     from pipelines.render.flythrough import run_flythrough
 
+    require_context_views(Path(args.input), args.context, "flythrough")  # before the model loads or SfM runs
     with cli_warnings("flythrough"):
         summary = run_flythrough(args.input, args.output, config_from_args(args))
     height, width = summary["video_size"]

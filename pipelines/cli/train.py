@@ -47,7 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="procedural data: log-gain std of the exposure drift between views (default: the "
                              "generator's 0.15; lower = less unpredictable target brightness)")
     parser.add_argument("--pool", default=None, help="train on a pre-generated sample pool folder")
-    parser.add_argument("--scenes", nargs="*", default=None, help="train on these Scene folders instead")
+    parser.add_argument("--scenes", nargs="*", default=None,
+                        help="train on these Scene folders (or folders of Scene folders; those with fewer than "
+                             "--context + 1 views are skipped with a warning) instead")
     parser.add_argument("--real-scenes", nargs="+", default=None, metavar="DIR",
                         help="mix real posed Scenes into the procedural data: Scene folders, or folders of Scene "
                              "folders (those with >= 4 views); views are put in a spatial order, items get a "
@@ -84,15 +86,23 @@ def _procedural_dataset(args, size):
 
 
 def _dataset(args, size):
+    from pipelines.cli.scenes import INGEST_MORE, scenes_with_views
     from pipelines.training.data import SceneDataset
 
+    # an item is --context views and a target between them (SceneDataset's rule)
+    job = f"train --context {args.context} ({args.context} context views and a target)"
+    fix = f"lower --context {INGEST_MORE}"
     if args.scenes:
-        return SceneDataset(args.scenes, size=size, num_context=args.context, num_target=args.targets)
+        dirs = scenes_with_views(args.scenes, args.context + 1, job, fix, "train")
+        return SceneDataset(dirs, size=size, num_context=args.context, num_target=args.targets)
     procedural = _procedural_dataset(args, size)
     if getattr(args, "real_scenes", None):
-        from pipelines.training.data_mix import MixedDataset, find_scenes, real_scene_dataset
+        from pipelines.training.data_mix import MixedDataset, real_scene_dataset
 
-        dirs = find_scenes(args.real_scenes, min_views=max(4, args.context + 1))
+        # inside a folder, Scenes under 4 views are passed over: too few for the gaps of real_scene_dataset
+        real_job = (f"train --real-scenes --context {args.context} (inside a folder 4, else {args.context} "
+                    "context views and a target)")
+        dirs = scenes_with_views(args.real_scenes, args.context + 1, real_job, fix, "train", min_views=4)
         real = real_scene_dataset(dirs, size=size, num_context=args.context, num_target=args.targets,
                                   gap=tuple(getattr(args, "real_gap", (2, 5))), seed=getattr(args, "seed", 0),
                                   flip_probability=getattr(args, "real_flip", 0.5))

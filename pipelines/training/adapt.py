@@ -73,8 +73,9 @@ def adapt(model: nn.Module, scene: Scene, cfg: AdaptConfig, device: str | torch.
 
     keep = [i for i in range(len(scene)) if i not in set(cfg.holdout)]
     if len(keep) < cfg.num_context + 1:
-        raise PointWeaveError(f"{scene.path}: adaptation needs at least {cfg.num_context + 1} views outside "
-                              f"the held-out ones, the scene has {len(keep)}")
+        raise PointWeaveError(f"{scene.root}: adaptation needs at least {cfg.num_context + 1} views outside "
+                              f"the held-out ones ({cfg.num_context} context views and a target), the scene has "
+                              f"{len(keep)}; hold out fewer views or ingest more photos of it")
     data = SceneDataset([scene.select(keep)], size=cfg.size, num_context=cfg.num_context, num_target=1,
                         gap=cfg.gap, seed=cfg.seed)
     params = trainable_parameters(model, cfg.params)

@@ -311,10 +311,11 @@ class SceneDataset(Dataset):
         if not scene_dirs:
             raise SceneError("SceneDataset needs at least one Scene folder")
         self.scenes = [d if isinstance(d, Scene) else Scene.load(d) for d in scene_dirs]
+        need = num_context + min(num_target, 1)
         for scene in self.scenes:
-            if len(scene) < num_context + min(num_target, 1):
-                raise SceneError(f"{scene.path}: {len(scene)} views is too few for {num_context} context and "
-                                 f"{num_target} target views")
+            if len(scene) < need:
+                raise SceneError(f"{scene.root}: {len(scene)} views, but {num_context} context views and a target "
+                                 f"need at least {need}; use fewer context views or ingest more photos of it")
         self.size, self.num_context, self.num_target = size, num_context, num_target
         self.gap, self.seed = gap, seed
         self.flip_probability = flip_probability
