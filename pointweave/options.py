@@ -20,9 +20,11 @@ import torch
 
 from .errors import PointWeaveError
 
-__all__ = ["PointBudget", "RenderOptions", "RenderPlan", "KNN_BACKENDS", "DEFAULT_CHUNK", "MIN_CHUNK"]
+__all__ = ["PointBudget", "RenderOptions", "RenderPlan", "KNN_BACKENDS", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
+           "MIN_CHUNK"]
 
 KNN_BACKENDS = ("auto", "kdtree", "torch")
+DECODER_PRECISIONS = ("float32", "bfloat16")
 #: Target pixels per chunk of the per-pixel stages by device type: 2048 keeps the per-pair tensors in
 #: cache on a CPU (25 % faster than 8192 at 256², K = 20); on CUDA fewer, larger kernels pay.
 DEFAULT_CHUNK = {"cpu": 2048, "cuda": 65536}
@@ -140,6 +142,10 @@ class RenderOptions:
         knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
         retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is all
             zeros, so the decoder sees only the point features and cues.
+        decoder_precision: ``"float32"`` (default) or ``"bfloat16"``: the decoder's matrix products and
+            convolutions in bfloat16 (autocast; normalizations stay float32). The speed end of a
+            dial: 1.5x faster decoding on a CPU with AMX/AVX512-BF16 (slower on one without), about
+            0.002 of colour RMS from float32 (``pointweave bench`` measures it in dB).
     """
 
     K: int | None = None
@@ -149,6 +155,7 @@ class RenderOptions:
     chunk: int | None = None
     knn_backend: Literal["auto", "kdtree", "torch"] = "auto"
     retrieval: bool = True
+    decoder_precision: Literal["float32", "bfloat16"] = "float32"
 
     def __post_init__(self) -> None:
         if isinstance(self.point_budget, dict):  # from asdict() output (JSON, checkpoints)
@@ -164,6 +171,9 @@ class RenderOptions:
             raise PointWeaveError(f"render option chunk must be an integer >= {MIN_CHUNK} pixels, got {self.chunk!r}")
         if self.knn_backend not in KNN_BACKENDS:
             raise PointWeaveError(f"unknown knn backend {self.knn_backend!r}; valid: {', '.join(KNN_BACKENDS)}")
+        if self.decoder_precision not in DECODER_PRECISIONS:
+            raise PointWeaveError(f"unknown decoder precision {self.decoder_precision!r}; valid: "
+                                  f"{', '.join(DECODER_PRECISIONS)}")
         if self.point_budget is not None and not isinstance(self.point_budget, PointBudget):
             raise PointWeaveError(f"render option point_budget must be a PointBudget or None, got {self.point_budget!r}"
                                   " (for a name such as 'stride8' use pointweave.model.budget.parse_budget)")
@@ -178,7 +188,8 @@ class RenderOptions:
                                                                              DEFAULT_CHUNK["cpu"])
         k_min = self.k_min if self.k_min is not None and 1 <= self.k_min < K else None  # 0 or >= K: a fixed K
         return RenderPlan(K=K, trained_k=int(trained_k), chunk=chunk, k_min=k_min, k_radius=float(self.k_radius),
-                          knn_backend=self.knn_backend, retrieval=bool(self.retrieval))
+                          knn_backend=self.knn_backend, retrieval=bool(self.retrieval),
+                          decoder_precision=self.decoder_precision)
 
 
 @dataclass(frozen=True)
@@ -188,7 +199,7 @@ class RenderPlan:
     Attributes:
         K: candidates per ray; trained_k: the K the decoder was trained with (the entropy reference).
         chunk: target pixels per chunk. k_min: adaptive K's step, or None for a fixed K.
-        k_radius, knn_backend, retrieval: as in :class:`RenderOptions`.
+        k_radius, knn_backend, retrieval, decoder_precision: as in :class:`RenderOptions`.
     """
 
     K: int
@@ -198,6 +209,7 @@ class RenderPlan:
     k_radius: float
     knn_backend: str
     retrieval: bool
+    decoder_precision: str = "float32"
 
     @property
     def adaptive(self) -> bool:

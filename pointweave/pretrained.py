@@ -70,7 +70,8 @@ def _warn_untrained(preset: str) -> None:
 
 def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None = None,
                device: str | torch.device = "cpu", allow_untrained: bool = False,
-               seed: int = 0, point_budget: str | None = None, k_min: int | None = None):
+               seed: int = 0, point_budget: str | None = None, k_min: int | None = None,
+               decoder_precision: str | None = None):
     """A PointWeave in eval mode on ``device``, and its :class:`ModelInfo`.
 
     Args:
@@ -84,6 +85,8 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             ``ModelInfo.options``, not into the model.
         k_min: inference option: adaptive K per pixel (``--k-min``; 0: a fixed K); None keeps the default.
             Goes into ``ModelInfo.options``.
+        decoder_precision: inference option ``"float32"``/``"bfloat16"`` (``--decoder-precision``); None keeps
+            the default. Goes into ``ModelInfo.options``.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -106,7 +109,7 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             torch.manual_seed(seed)
             model = PointWeave(cfg)
         _warn_untrained(name)
-        options = _with_overrides(RenderOptions(), point_budget, k_min)
+        options = _with_overrides(RenderOptions(), point_budget, k_min, decoder_precision)
         return model.to(device).eval(), ModelInfo(name, None, False, cfg, options)
 
     payload = load_checkpoint(checkpoint, expected_preset=preset, map_location="cpu")
@@ -121,16 +124,19 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
     except RuntimeError as err:
         first = str(err).strip().splitlines()[0][:160]
         raise CheckpointError(f"{checkpoint}: weights do not fit preset {payload['preset']!r} ({first})") from None
-    options = _with_overrides(stored, point_budget, k_min)
+    options = _with_overrides(stored, point_budget, k_min, decoder_precision)
     return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg, options)
 
 
-def _with_overrides(options: RenderOptions, point_budget: str | None, k_min: int | None) -> RenderOptions:
-    """The render-time choices a command line may override; neither is a property of the weights."""
+def _with_overrides(options: RenderOptions, point_budget: str | None, k_min: int | None,
+                    decoder_precision: str | None = None) -> RenderOptions:
+    """The render-time choices a command line may override; none is a property of the weights."""
     if point_budget is not None:
         from .model.budget import parse_budget
 
         options = dataclasses.replace(options, point_budget=parse_budget(point_budget))  # raises naming the valid ones
     if k_min is not None:
         options = dataclasses.replace(options, k_min=k_min)
+    if decoder_precision is not None:
+        options = dataclasses.replace(options, decoder_precision=decoder_precision)
     return options

@@ -165,3 +165,39 @@ def test_the_checkpoints_on_disk_still_load(path):
     model, info = load_model(checkpoint=path)
     assert info.trained and model.cfg.name == info.preset
     assert model.budget_for(info.options) == POINT_BUDGETS[info.preset]  # what these were trained and shipped with
+
+
+def test_decoder_precision_is_validated_and_reaches_the_plan():
+    from pointweave.errors import PointWeaveError
+    from pointweave.options import RenderOptions
+
+    assert RenderOptions().plan(20, "cpu").decoder_precision == "float32"
+    assert RenderOptions(decoder_precision="bfloat16").plan(20, "cpu").decoder_precision == "bfloat16"
+    with pytest.raises(PointWeaveError, match="decoder precision"):
+        RenderOptions(decoder_precision="float16")
+
+
+def test_bfloat16_decoder_stays_close_to_float32_and_returns_float32():
+    import torch
+
+    from pointweave.model import PointWeave
+    from pointweave.model.synthetic import toy_views
+
+    torch.manual_seed(0)
+    model = PointWeave("cpu").eval()
+    with torch.no_grad():  # trained-looking residual branches (zero-initialised β, γ would hide the decoder)
+        for blk in model.decoder.modules():
+            if hasattr(blk, "beta"):
+                blk.beta.normal_(0, 0.3)
+                blk.gamma.normal_(0, 0.3)
+    ctx, tgt = toy_views(height=32, width=32, targets=1, seed=0)
+    with torch.inference_mode():
+        pts = model.encode(ctx)
+        full = model.render(pts, tgt).image
+        half = model.render(pts, tgt, RenderOptions(decoder_precision="bfloat16")).image
+    assert half.dtype == torch.float32 and half.shape == full.shape
+    assert torch.isfinite(half).all()
+    err = (half - full).abs()
+    scale = full.abs().max().item()
+    assert err.max().item() > 0  # it did run in bfloat16
+    assert err.max().item() < 0.05 * max(scale, 1e-3)  # bfloat16 keeps ~3 significant digits per product

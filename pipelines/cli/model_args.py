@@ -78,6 +78,9 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
         group.add_argument("--k-min", type=number_in(int, 0, 512), default=None, metavar="N",
                            help="adaptive K per pixel: pixels with few points nearby attend over as few as N "
                                 "candidates (0: a fixed K everywhere; default: the preset's)")
+        group.add_argument("--decoder-precision", choices=("float32", "bfloat16"), default=None,
+                           help="bfloat16: decode 1.5x faster on CPUs with AMX/AVX512-BF16 (and GPUs), ~0.002 colour "
+                                "RMS from float32 (default float32)")
     if not point_budget:
         return
     from pointweave.model.budget import BUDGET_SETTINGS
@@ -146,7 +149,7 @@ def config_from_args(args: argparse.Namespace):
         "frames": "frames", "fps": "fps", "size": "size", "encode_size": "encode_size", "context": "context",
         "K": "K", "chunk": "chunk", "memory_budget": "memory_budget_mb", "trajectory": "trajectory",
         "preset": "preset", "checkpoint": "checkpoint", "untrained": "untrained", "device": "device",
-        "point_budget": "point_budget", "k_min": "k_min",
+        "point_budget": "point_budget", "k_min": "k_min", "decoder_precision": "decoder_precision",
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
         "fixed_context": "fixed_context", "output_format": "output_format", "blend": "blend",

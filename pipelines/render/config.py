@@ -68,6 +68,7 @@ class FlythroughConfig:
         point_budget: a named point budget (:data:`pointweave.model.budget.BUDGET_SETTINGS`) applied at
             encode time instead of the preset's default; None keeps the preset's.
         k_min: adaptive K per pixel (``PointWeave.render(k_min=...)``); None keeps the preset's.
+        decoder_precision: ``"float32"``/``"bfloat16"`` (:class:`pointweave.options.RenderOptions`); None: float32.
         contact_frames: frames on the contact sheet.
         crf: x264 quality (lower is better).
         ply: also export the encoded points to this PLY (see :mod:`pointweave.ply`).
@@ -96,6 +97,7 @@ class FlythroughConfig:
     device: str = "cpu"
     point_budget: str | None = None
     k_min: int | None = None
+    decoder_precision: str | None = None
     contact_frames: int = 8
     crf: int = 18
     ply: str | None = None

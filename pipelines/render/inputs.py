@@ -138,7 +138,8 @@ def prepare_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: P
         + (f" in {stages['ingest']:.1f} s)" if how == "ingested" else ")"))
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
-                             seed=cfg.seed, point_budget=cfg.point_budget, k_min=cfg.k_min)
+                             seed=cfg.seed, point_budget=cfg.point_budget, k_min=cfg.k_min,
+                             decoder_precision=cfg.decoder_precision)
     stages["load_model"] = time.perf_counter() - t0
     if cfg.adapt_seconds > 0:
         # the accuracy end of the dial: fine-tune on this scene's own photos first
@@ -229,7 +230,7 @@ def model_for_points(info, cfg: FlythroughConfig):
                               "no checkpoint given and the one the sidecar names is not here; pass --checkpoint")
     seed = int(info.extra.get("seed", cfg.seed))
     model, model_info = load_model(preset, checkpoint, device=resolve_device(cfg.device), allow_untrained=untrained,
-                                   seed=seed, k_min=cfg.k_min)
+                                   seed=seed, k_min=cfg.k_min, decoder_precision=cfg.decoder_precision)
     if (model.cfg.point_dim, model.cfg.rank) != (info.point_dim, info.rank):
         raise PlyError(f"the points have C={info.point_dim}, R={info.rank} but the model has C={model.cfg.point_dim}, "
                        f"R={model.cfg.rank}; use the checkpoint they were exported with")

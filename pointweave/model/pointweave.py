@@ -243,7 +243,8 @@ class PointWeave(nn.Module):
         del feats, wmaps, target, pix  # chunks (joined) and rays: not held through the decoder (1080p peak memory)
         cues = Cues.from_rays(rays, H, W)
         with timer("decoder"):
-            rgb = decode(self.decoder, z, cues.decoder_input(entropy_scale(plan, rays.slots, H, W)), wmap)
+            rgb = decode(self.decoder, z, cues.decoder_input(entropy_scale(plan, rays.slots, H, W)), wmap,
+                         plan.decoder_precision)
         return RenderOutput(image=rgb, depth=cues.depth, mass=cues.mass, entropy=cues.entropy, gap=cues.gap,
                             perp=cues.perp, features=z, context=wmap, count=rays.count.reshape(B, H, W))
 

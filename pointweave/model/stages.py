@@ -320,14 +320,15 @@ TILED_DECODE_PIXELS = 1 << 19  # frames above this decode in tiles (bounded memo
 
 
 
-def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor) -> Tensor:
-    """φ_Z([Z, cues]) + φ_W(W) → NAFNet → RGB ``(B, 3, H, W)``; z ``(B, C, H, W)``, cues ``(B, 5, H, W)`` from
-    :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``.
+def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor, precision: str = "float32") -> Tensor:
+    """φ_Z([Z, cues]) + φ_W(W) → NAFNet → RGB ``(B, 3, H, W)`` float32; z ``(B, C, H, W)``, cues ``(B, 5, H, W)``
+    from :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``; ``precision`` ``"bfloat16"``: under autocast.
 
     Without autograd on the CPU: :mod:`.tiled_decode`'s channels-last path, in tiles above
     ``TILED_DECODE_PIXELS`` (the same function to 1e-5; the module forward stays the training path)."""
-    if not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled():
-        if z.shape[-2] * z.shape[-1] > TILED_DECODE_PIXELS:
-            return decode_tiled(decoder, z, wmap, cues=cues)
-        return decode_fast(decoder, torch.cat([z, cues], dim=1), wmap)
-    return decoder(torch.cat([z, cues], dim=1), wmap)
+    with torch.autocast(z.device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16"):
+        if not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled():
+            if z.shape[-2] * z.shape[-1] > TILED_DECODE_PIXELS:
+                return decode_tiled(decoder, z, wmap, cues=cues).float()
+            return decode_fast(decoder, torch.cat([z, cues], dim=1), wmap).float()
+        return decoder(torch.cat([z, cues], dim=1), wmap).float()

@@ -34,10 +34,16 @@ def _ln(norm, x: Tensor) -> Tensor:
 
 
 def _pw(conv, x: Tensor) -> Tensor:
-    """A 1×1 ``conv`` as one matrix product over the channels-last pixels: 1.8× faster than ``conv2d`` on a
-    channels-last input here (32→64 at 256²: 13.2 → 7.2 ms, identical values), which takes a slower path."""
-    y = F.linear(x.permute(0, 2, 3, 1), conv.weight.flatten(1), conv.bias)
-    return y.permute(0, 3, 1, 2)
+    """A 1×1 ``conv`` as one matrix product over the channels-last pixels, then the bias in place.
+
+    ``conv2d`` on a channels-last input takes a slower path (32→64 at 256²: 13.2 → 7.2 ms as ``F.linear``), and
+    ``F.linear``'s bias costs a broadcast copy into the output before the product: ``mm`` + ``add_`` is the
+    same sum in the same order (bit-identical here) and took the 256² decode from 162 to 148 ms (1 thread)."""
+    N, C, H, W = x.shape
+    y = torch.mm(x.permute(0, 2, 3, 1).reshape(-1, C), conv.weight.flatten(1).t())
+    if conv.bias is not None:
+        y.add_(conv.bias)
+    return y.view(N, H, W, -1).permute(0, 3, 1, 2)
 
 
 def _gate(x: Tensor) -> Tensor:
