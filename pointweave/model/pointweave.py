@@ -36,7 +36,7 @@ from .retrieval import retrieval_views
 from .stages import (
     NUM_CUES,
     Cues,
-    RayFeatures,
+    FrameRays,
     StageTimer,
     attend,
     decode,
@@ -224,8 +224,7 @@ class PointWeave(nn.Module):
         B, C = points.batch_size, self.cfg.point_dim
         target = project(points, cam, plan, self.cfg.stride, self.cfg.attention.depth_eps, timer)
         pix = pixel_grid(H, W, device=points.device, dtype=torch.float32).reshape(-1, 2)
-        feats: list[RayFeatures] = []
-        wmaps: list[Tensor] = []
+        frame = FrameRays(H * W)
         retrieval = dict(images=points.images, cameras=points.cameras, log_depths=log_depths, views=views,
                          clip=self.cfg.decoder.occlusion_clip) if plan.retrieval else None
         for s0, s1 in pixel_chunks(H * W, plan.chunk):
@@ -234,13 +233,14 @@ class PointWeave(nn.Module):
             with timer("attention"):  # on the CPU the fused kernel does the retrieval here too
                 part = attend(self.attention, points, table, target, near, s0, s1, plan, retrieval=retrieval)
             with timer("retrieval"):
-                wmaps.append(retrieve(points, target, part, s0, s1, log_depths, views,
-                                      clip=self.cfg.decoder.occlusion_clip, enabled=plan.retrieval))
-            feats.append(part)
-        rays = RayFeatures.join(feats)
+                wmap = retrieve(points, target, part, s0, s1, log_depths, views,
+                                clip=self.cfg.decoder.occlusion_clip, enabled=plan.retrieval)
+            frame.put(part, wmap, s0, s1)
+            del part, wmap, near
+        rays, wmap = frame.result()
         z = rays.z.reshape(B, H, W, C).permute(0, 3, 1, 2)
-        wmap = torch.cat(wmaps, 1).reshape(B, H, W, -1).permute(0, 3, 1, 2)
-        del feats, wmaps, target, pix  # chunks (joined) and rays: not held through the decoder (1080p peak memory)
+        wmap = wmap.reshape(B, H, W, -1).permute(0, 3, 1, 2)
+        del frame, target, pix  # the rays: not held through the decoder (1080p peak memory)
         cues = Cues.from_rays(rays, H, W)
         with timer("decoder"):
             rgb = decode(self.decoder, z, cues.decoder_input(entropy_scale(plan, rays.slots, H, W)), wmap,

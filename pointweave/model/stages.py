@@ -204,6 +204,44 @@ class RayFeatures:
         return cls(**kw, slots=slots)  # W is joined by the caller, from retrieve()
 
 
+class FrameRays:
+    """A frame's :class:`RayFeatures` and W written chunk by chunk into whole-frame tensors.
+
+    Joining a list of chunks holds every field twice at the end (the chunks and their concatenation):
+    at 1920×1080 that transient was z 265 MB + W 83 MB on top of the decoder's own buffers. Here each
+    chunk is copied into its slice as it comes and then dropped (the same values, bit for bit).
+    """
+
+    def __init__(self, n: int):
+        self.n = n
+        self.fields: dict[str, Tensor] = {}
+        self.slots: list[Tensor] = []
+        self.wmap: Tensor | None = None
+
+    def _slot(self, like: Tensor) -> Tensor:
+        return torch.empty((like.shape[0], self.n, *like.shape[2:]), dtype=like.dtype, device=like.device)
+
+    def put(self, part: RayFeatures, wmap: Tensor, s0: int, s1: int) -> None:
+        """Chunk ``s0:s1``'s features and its W ``(B, s1 - s0, 5·V_c)``."""
+        for f in fields(RayFeatures):
+            if f.name in ("slots", "context"):
+                continue
+            value = getattr(part, f.name)
+            if f.name not in self.fields:
+                self.fields[f.name] = self._slot(value)
+            self.fields[f.name][:, s0:s1] = value
+        if part.slots is not None:
+            self.slots.append(part.slots)
+        if self.wmap is None:
+            self.wmap = self._slot(wmap)
+        self.wmap[:, s0:s1] = wmap
+
+    def result(self) -> tuple[RayFeatures, Tensor]:
+        """The whole frame's features and W ``(B, n, 5·V_c)``."""
+        slots = torch.cat(self.slots) if self.slots else None
+        return RayFeatures(**self.fields, slots=slots), self.wmap
+
+
 def attend(attention: RayPointAttention, points: PointSet, table: Tensor, target: TargetRays, near: Neighbours,
            s0: int, s1: int, plan: RenderPlan, retrieval: dict | None = None) -> RayFeatures:
     """Ray-to-point attention for pixels ``s0:s1``; under adaptive K, each pixel over its first ``k_levels``.
