@@ -36,7 +36,7 @@ def ingest_any(source: str | os.PathLike, out: str | os.PathLike, fmt: str | Non
             raise IngestError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
         return _ingest_as(fmt, source, out, sfm, video, options, overwrite)
     check_output(out, overwrite)  # refuse before any work
-    detection = detect(source)
+    detection = detect(source, images=getattr(options, "images", None))
     for note in detection.notes():
         warnings.warn(note, stacklevel=2)
     candidates = detection.candidates

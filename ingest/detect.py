@@ -130,12 +130,15 @@ class Detection:
         return lines
 
 
-def _probe(name: str, folder: Path) -> Evidence | None:
+def _probe(name: str, folder: Path, images: str | None = None) -> Evidence | None:
     import importlib
+    import inspect
 
     module = importlib.import_module(f"ingest.formats.{ {'colmap': 'colmap_model'}.get(name, name) }")
+    # --images SUBDIR: the importers that read an image folder of the user's choosing probe that one
+    takes_images = images is not None and "images" in inspect.signature(module.probe).parameters
     try:
-        return module.probe(folder)
+        return module.probe(folder, images=images) if takes_images else module.probe(folder)
     except IngestError as err:
         return Evidence(name, problem=str(err).splitlines()[0])
     except (OSError, MemoryError) as err:
@@ -177,8 +180,9 @@ def _detect_file(path: Path) -> str:
                       "or a dataset folder")
 
 
-def detect(path: str | os.PathLike) -> Detection:
-    """The evidence for every format in ``path`` (see the module docstring).
+def detect(path: str | os.PathLike, images: str | None = None) -> Detection:
+    """The evidence for every format in ``path`` (see the module docstring); ``images``: the image
+    sub-folder the user named (``--images``), probed instead of the usual ones.
 
     Raises :class:`IngestError` (one line) when nothing fits: the folder is missing, empty, already a
     Scene, or holds neither photos nor a readable dataset (the rejected files are named).
@@ -191,7 +195,7 @@ def detect(path: str | os.PathLike) -> Detection:
         return Detection(path, fmt, [Evidence(fmt, 1, (str(path),))])
     if (path / "scene.json").is_file():
         _refuse_scene(path)
-    found = [e for e in (_probe(name, path) for name in _PROBED) if e is not None]
+    found = [e for e in (_probe(name, path, images) for name in _PROBED) if e is not None]
     photos = _photo_evidence(path)
     fitting = sorted((e for e in found if e.fits), key=lambda e: (-e.tier, -e.images))  # stable: probe order
     rejected = [e for e in found if not e.fits]

@@ -98,17 +98,17 @@ def find_database(folder: Path) -> Path | None:
     return None
 
 
-def _database_evidence(folder: Path, db: Path) -> Evidence:
+def _database_evidence(folder: Path, db: Path, images: str | None) -> Evidence:
     from ..colmap_database import database_images
 
     names, keypoints, _ = database_images(db)
     if not names or not keypoints:
         raise IngestError(f"{db}: the COLMAP database holds {len(names)} images and no features; "
                           "ingest the photos instead")
-    root = _image_root(folder, db, ImportOptions())
+    root = _image_root(folder, db, ImportOptions(images=images))
     present = sum((root / n).is_file() for n in names)
     if not present:
-        raise IngestError(f"{db}: none of the database's {len(names)} images were found under {root}")
+        raise IngestError(f"{db}: none of the database's {len(names)} images were found under {root}; {_WHERE}")
     return Evidence("colmap", present, (str(db),), tier=1)
 
 
@@ -117,18 +117,23 @@ def _has_model_files(folder: Path) -> bool:
     return any((c / f"cameras{ext}").is_file() for c in candidates for ext in (".bin", ".txt"))
 
 
-def probe(folder: Path) -> Evidence | None:
+_WHERE = "put the photos in images/ beside sparse/ (or the database), or pass --images SUBDIR"
+
+
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
     """The evidence for a COLMAP project in ``folder``: a readable sparse model whose images exist
-    (tier 2), else a ``database.db`` with features whose images exist (tier 1, mapped on import)."""
+    (tier 2), else a ``database.db`` with features whose images exist (tier 1, mapped on import);
+    ``images``: the ``--images`` sub-folder, if given."""
     has_model = _has_model_files(folder)
     db = find_database(folder)
     if not has_model:
-        return None if db is None else _database_evidence(folder, db)
+        return None if db is None else _database_evidence(folder, db, images)
     model, rec = _best_model(folder)
-    root = _image_root(folder, model, ImportOptions())
+    root = _image_root(folder, model, ImportOptions(images=images))
     present = sum((root / img.name).is_file() for img in rec.images.values() if img.has_pose)
     if not present:
-        raise IngestError(f"{model}: none of the model's {rec.num_reg_images()} posed images were found under {root}")
+        raise IngestError(f"{model}: none of the model's {rec.num_reg_images()} posed images were found under "
+                          f"{root}; {_WHERE}")
     return Evidence("colmap", present, (str(model),))
 
 

@@ -80,13 +80,14 @@ def camera_file(folder: Path) -> Path | None:
     return present[0] if present else None
 
 
-def probe(folder: Path) -> Evidence | None:
-    """The evidence for DTU / IDR in ``folder``: a readable camera archive and as many images."""
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
+    """The evidence for DTU / IDR in ``folder``: a readable camera archive and as many images (in
+    ``images``, the ``--images`` sub-folder, if given)."""
     path = camera_file(folder)
     if path is None:
         return None
     _, keys = read_cameras(path)
-    images = find_images_dir(folder, ImportOptions(), ("image", "images", "rgb"), "DTU")
+    images = find_images_dir(folder, ImportOptions(images=images), ("image", "images", "rgb"), "DTU")
     n = len(sorted_images(images))
     if n != len(keys):
         raise IngestError(f"{path}: {len(keys)} cameras but {n} images in {images}")

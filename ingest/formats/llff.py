@@ -49,14 +49,15 @@ def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return c2w, blocks[:, :, 4], data[:, 15:17]
 
 
-def probe(folder: Path) -> Evidence | None:
-    """The evidence for LLFF in ``folder``: a readable poses_bounds.npy and an image folder holding
-    as many images as it has cameras (None without poses_bounds.npy)."""
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
+    """The evidence for LLFF in ``folder``: a readable poses_bounds.npy and an image folder (``images``,
+    the ``--images`` sub-folder, if given) holding as many images as it has cameras (None without
+    poses_bounds.npy)."""
     path = folder / "poses_bounds.npy"
     if not path.is_file():
         return None
     c2w, _, _ = read_poses_bounds(path)
-    images, _ = _pick_folder(folder, len(c2w), ImportOptions())
+    images, _ = _pick_folder(folder, len(c2w), ImportOptions(images=images))
     return Evidence("llff", len(c2w), (str(path), str(images)))
 
 
