@@ -76,7 +76,7 @@ def _cams(torch, w2c, K, H, W):
     return Cameras(K.to(torch.float32).view(1, 1, 3, 3), w2c.to(torch.float32).view(1, 1, 4, 4), H, W)
 
 
-def worker_flythrough(ks: list[int], frames: int) -> dict:
+def worker_flythrough(ks: list[int], frames: int, precision: str | None = None) -> dict:
     torch, model, ctx, w2c_all, K_all = _setup((256, 256), 4)
     import numpy as np
 
@@ -94,7 +94,13 @@ def worker_flythrough(ks: list[int], frames: int) -> dict:
             stages: dict[str, float] = {}
             t0 = time.process_time()
             for f in range(frames):
-                model.render(pts, _cams(torch, w2c[f], K[f], 256, 256), K=k, timings=stages)
+                if precision:  # trees from before RenderOptions.decoder_precision never get here
+                    from pointweave.options import RenderOptions
+
+                    model.render(pts, _cams(torch, w2c[f], K[f], 256, 256), RenderOptions(decoder_precision=precision),
+                                 K=k, timings=stages)
+                else:
+                    model.render(pts, _cams(torch, w2c[f], K[f], 256, 256), K=k, timings=stages)
             dt = (time.process_time() - t0) / frames
             out[f"K{k}"] = {"render_ms": dt * 1e3,
                             "stages_ms": {s: stages.get(s, 0.0) / frames * 1e3 for s in stages}}
@@ -116,13 +122,33 @@ def worker_frame1080() -> dict:
         Kv = torch.from_numpy(np.asarray(fit_intrinsics(scene.views[v].K, scene.views[v].height,
                                                         scene.views[v].width, 1080, 1920)))
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        hwm_reset = _reset_peak_rss()  # so the render's own peak is read apart from the encode's
         stages: dict[str, float] = {}
         t0 = time.process_time()
         img = model.render(pts, _cams(torch, w2c_all[v], Kv, 1080, 1920), timings=stages).image
         dt = time.process_time() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"render_s": dt, "stages_s": stages, "peak_rss_mb": peak, "rss_before_render_mb": rss0,
-            "shape": list(img.shape)}
+            "render_peak_rss_mb": _status_mb("VmHWM") if hwm_reset else None, "shape": list(img.shape)}
+
+
+def _status_mb(key: str) -> float | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return None
+
+
+def _reset_peak_rss() -> bool:
+    """Linux: set the process's peak RSS (VmHWM) to its current RSS (``clear_refs`` 5); False elsewhere."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
 
 
 ENCODE_SIZES = {"512x512": (512, 512), "1024x768": (768, 1024)}
@@ -206,7 +232,7 @@ def run_worker(args) -> int:
 
     where = {mod.__name__: str(Path(mod.__file__).parent.parent) for mod in (pointweave, pipelines)}
     if args.worker == "flythrough":
-        res = worker_flythrough(args.k, args.frames)
+        res = worker_flythrough(args.k, args.frames, args.precision)
     elif args.worker == "frame1080":
         res = worker_frame1080()
     elif args.worker == "renders":
@@ -241,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worker", choices=("flythrough", "frame1080", "encode", "renders"), help=argparse.SUPPRESS)
     ap.add_argument("--renders-out", help=argparse.SUPPRESS)
+    ap.add_argument("--precision", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--new-only-bf16", action="store_true",
+                    help="also time the new tree's fly-through with the bfloat16 decoder (--decoder-precision)")
     ap.add_argument("--encode-sizes", nargs="+", default=["512x512"], choices=sorted(ENCODE_SIZES),
                     help=argparse.SUPPRESS)
     ap.add_argument("--new-only-encode", nargs="*", default=["1024x768"], choices=sorted(ENCODE_SIZES),
@@ -290,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
                     best[worker][name] = res
                 else:
                     best[worker][name] = _better(best[worker][name], res, keys[worker])
+    if "flythrough" in best and args.new_only_bf16:
+        bf16 = _spawn(args.new, "flythrough", extra["flythrough"] + ["--precision", "bfloat16"])
+        best["flythrough_bf16"] = {"new": bf16}
     if "encode" in best and args.new_only_encode:
         res = _spawn(args.new, "encode", ["--repeats", "1", "--encode-sizes", *args.new_only_encode])
         best["encode"]["new"].update({k: v for k, v in res.items() if k != "tree"})
@@ -323,7 +355,13 @@ def _table(report: dict, ks: list[int]) -> None:
     if "frame1080" in res:
         b, n = res["frame1080"]["base"], res["frame1080"]["new"]
         rows.append(("1920x1080 frame s", b["render_s"], n["render_s"]))
-        print(f"  1080p peak RSS MB: base {b['peak_rss_mb']:.0f}, new {n['peak_rss_mb']:.0f}")
+        print(f"  1080p peak RSS MB: base {b['peak_rss_mb']:.0f}, new {n['peak_rss_mb']:.0f} (process); render alone "
+              f"(VmHWM from the encoded points on): new {n.get('render_peak_rss_mb') or float('nan'):.0f}")
+    if "flythrough_bf16" in res:
+        n16 = res["flythrough_bf16"]["new"]
+        for k in ks:
+            rows.append((f"render ms/frame 256² K={k} bf16 decoder", res["flythrough"]["base"][f"K{k}"]["render_ms"],
+                         n16[f"K{k}"]["render_ms"]))
     if "encode" in res:
         b, n = res["encode"]["base"], res["encode"]["new"]
         for size in ENCODE_SIZES:

@@ -111,3 +111,22 @@ def test_peak_memory_sees_a_large_temporary_allocation():
     if pm.mb is None:
         pytest.skip("no /proc/self/statm on this system")
     assert 48 <= pm.mb <= 256
+
+
+def test_decoder_precision_is_a_bench_axis(scene_dir, tmp_path):
+    out = tmp_path / "bench16"
+    code = main(["bench", str(scene_dir), "-o", str(out), "--quick", "--sizes", "32", "--quiet", "--K", "5",
+                 "--budgets", "stride4", "--decoder-precisions", "float32", "bfloat16"])
+    assert code == 0
+    result = json.loads((out / "bench.json").read_text())
+    by = {s["precision"]: s for s in result["settings"]}
+    assert set(by) == {"float32", "bfloat16"}
+    for s in by.values():
+        assert np.isfinite(s["render_ms"]) and np.isfinite(s["psnr"])
+    # the same points and targets: only the decoder's rounding differs, so the scores stay close
+    assert abs(by["bfloat16"]["psnr"] - by["float32"]["psnr"]) < 0.5
+    assert by["bfloat16"]["points"] == by["float32"]["points"]
+    with pytest.raises(SystemExit) as exc:  # argparse's one line: the choices
+        main(["bench", str(scene_dir), "-o", str(tmp_path / "bad"), "--quick", "--decoder-precisions", "float16"])
+    assert exc.value.code == 2
+    assert not (tmp_path / "bad").exists()

@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="point budgets (default: all): stride4 = every point, stride8 = every other per axis "
                              "(M/4), merge = drop cross-view duplicates, merge+conf = also low-confidence points")
     parser.add_argument("--presets", nargs="+", default=None, help="model presets (default cpu paper)")
+    parser.add_argument("--decoder-precisions", nargs="+", default=None, choices=("float32", "bfloat16"),
+                        dest="precisions", help="decoder precisions to time (default float32; bfloat16 is the speed "
+                                                "end on CPUs with AMX/AVX512-BF16 and on GPUs)")
     parser.add_argument("--repeats", type=number_in(int, 1, 10**4), default=None,
                         help="timed renders per setting, median (default 3)")
     parser.add_argument("--triplets", type=number_in(int, 1, 10**4), default=None,
@@ -111,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     out = check_output(args.out, args.overwrite)
     base = QUICK if args.quick else BenchConfig()
     given = {"sizes": args.sizes, "Ks": args.Ks, "budgets": args.budgets, "presets": args.presets,
-             "repeats": args.repeats, "triplets": args.triplets}
+             "repeats": args.repeats, "triplets": args.triplets, "precisions": args.precisions}
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items() if v is not None}
     if args.quick and args.sizes:  # keep the quick growth sweeps at the chosen size
         kw["growth_size"] = max(args.sizes)

@@ -55,7 +55,7 @@ from pipelines.evaluation.evaluate import spread_index
 from pipelines.evaluation.metrics import psnr, ssim
 from pointweave.errors import PointWeaveError
 from pointweave.model.budget import apply_budget, budget_setting, take_points
-from pointweave.options import RenderOptions
+from pointweave.options import DECODER_PRECISIONS, RenderOptions
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
@@ -82,6 +82,8 @@ class BenchConfig:
     Ks: tuple[int, ...] = (1, 2, 5, 10, 20, 40)
     budgets: tuple[str, ...] = ("stride4", "stride8", "adaptive", "merge", "merge+conf")
     presets: tuple[str, ...] = ("cpu", "paper")
+    # the decoder's precision (RenderOptions.decoder_precision): bfloat16 is the speed end on AMX CPUs and GPUs
+    precisions: tuple[str, ...] = ("float32",)
     repeats: int = 3
     triplets: int = 2
     gap: int = 2
@@ -108,6 +110,9 @@ class BenchConfig:
             raise PointWeaveError("bench needs K >= 1, --repeats >= 1 and --triplets >= 1")
         if self.clock not in CLOCKS:
             raise PointWeaveError(f"unknown clock {self.clock!r}; valid: {', '.join(CLOCKS)}")
+        if not self.precisions or any(p not in DECODER_PRECISIONS for p in self.precisions):
+            raise PointWeaveError(f"bench decoder precisions must be among {', '.join(DECODER_PRECISIONS)}, got "
+                                  f"{', '.join(self.precisions) or 'none'}")
         if any(v < 2 for v in self.growth_views):
             raise PointWeaveError("encode growth needs >= 2 context views")
 
@@ -275,20 +280,22 @@ def _bench_triplet(model, trained: bool, scene: Scene, scene_name: str, key: str
     for name in budgets:
         budget = budget_setting(name)
         points, budget_s = timed_call(lambda b=budget: apply_budget(full, b, stride=model.cfg.stride), clock, device)
-        for K in cfg.Ks:
-            if timed and (size, K) not in warmed:  # warm-up render per (size, K): allocator, kernel choice
-                model.render(points, tgt.cameras, K=K)
-                warmed.add((size, K))
+        for K, precision in [(K, p) for K in cfg.Ks for p in cfg.precisions]:
+            opts = RenderOptions(K=K, decoder_precision=precision)
+            if timed and (size, K, precision) not in warmed:  # warm-up render per setting: allocator, kernel choice
+                model.render(points, tgt.cameras, opts)
+                warmed.add((size, K, precision))
             stages: dict[str, float] = {}
             with PeakMemory(device) as mem:
-                out, first = timed_call(lambda k=K, p=points, st=stages: model.render(p, tgt.cameras, K=k, timings=st),
-                                    clock, device)
+                out, first = timed_call(lambda o=opts, p=points, st=stages: model.render(p, tgt.cameras, o, timings=st),
+                                        clock, device)
             times = [first]
             for _ in range(repeats - 1):
-                times.append(timed_call(lambda k=K, p=points: model.render(p, tgt.cameras, K=k), clock, device)[1])
+                times.append(timed_call(lambda o=opts, p=points: model.render(p, tgt.cameras, o), clock, device)[1])
             image = out.image[0].clamp(0, 1).float()
             row: dict[str, Any] = {
                 "scene": scene_name, "entry": key, "preset": model.cfg.name, "size": size, "budget": name, "K": K,
+                "precision": precision,
                 "points": int(points.num_points), "points_full": int(full.num_points),
                 "encode_ms": 1e3 * (encode_s + budget_s) if timed else None,
                 "budget_ms": 1e3 * budget_s if timed else None,
@@ -444,15 +451,16 @@ def _mean(values: list[float | None]) -> float | None:
 
 
 def _per_scene(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (scene, preset, size, budget, K): times from the timed triplet, metrics over all triplets."""
+    """One row per (scene, preset, size, budget, K, precision): times from the timed triplet, metrics over all
+    triplets."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault((r["scene"], r["preset"], r["size"], r["budget"], r["K"]), []).append(r)
+        groups.setdefault((r["scene"], r["preset"], r["size"], r["budget"], r["K"], _precision(r)), []).append(r)
     out = []
-    for (scene, preset, size, budget, K), rs in groups.items():
+    for (scene, preset, size, budget, K, precision), rs in groups.items():
         timed = next(r for r in rs if r["timed"])
         out.append({
-            "scene": scene, "preset": preset, "size": size, "budget": budget, "K": K,
+            "scene": scene, "preset": preset, "size": size, "budget": budget, "K": K, "precision": precision,
             "points": timed["points"], "points_full": timed["points_full"],
             "points_kept": timed["points"] / max(1, timed["points_full"]),
             "encode_ms": timed["encode_ms"], "budget_ms": timed["budget_ms"], "render_ms": timed["render_ms"],
@@ -464,14 +472,15 @@ def _per_scene(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def summarize_settings(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (preset, size, budget, K): means over scenes, ``render_ms_max`` the slowest scene, and ``pareto``."""
+    """Per (preset, size, budget, K, precision): means over scenes, ``render_ms_max`` the slowest scene, and
+    ``pareto``."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault((r["preset"], r["size"], r["budget"], r["K"]), []).append(r)
+        groups.setdefault((r["preset"], r["size"], r["budget"], r["K"], _precision(r)), []).append(r)
     out = []
-    for (preset, size, budget, K), rs in groups.items():
+    for (preset, size, budget, K, precision), rs in groups.items():
         out.append({
-            "preset": preset, "size": size, "budget": budget, "K": K,
+            "preset": preset, "size": size, "budget": budget, "K": K, "precision": precision,
             "points": _mean([r["points"] for r in rs]), "points_kept": _mean([r["points_kept"] for r in rs]),
             "encode_ms": _mean([r["encode_ms"] for r in rs]), "render_ms": _mean([r["render_ms"] for r in rs]),
             "render_ms_max": max(r["render_ms"] for r in rs),
@@ -499,18 +508,24 @@ def pareto_front(settings: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _k_ratios(settings: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """render_ms(K = 20) / render_ms(K = 5) per (preset, size, budget) (the paper's is 1.54x)."""
-    by = {(s["preset"], s["size"], s["budget"], s["K"]): s for s in settings}
+    by = {(s["preset"], s["size"], s["budget"], _precision(s), s["K"]): s for s in settings}
     out = []
-    for (preset, size, budget, K), s in sorted(by.items()):
-        other = by.get((preset, size, budget, 5))
+    for (preset, size, budget, precision, K), s in sorted(by.items()):
+        other = by.get((preset, size, budget, precision, 5))
         if K == 20 and other and other["render_ms"]:
-            out.append({"preset": preset, "size": size, "budget": budget, "render_ms_k5": other["render_ms"],
+            out.append({"preset": preset, "size": size, "budget": budget, "precision": precision,
+                        "render_ms_k5": other["render_ms"],
                         "render_ms_k20": s["render_ms"], "ratio": s["render_ms"] / other["render_ms"]})
     return out
 
 
+def _precision(s: dict[str, Any]) -> str:
+    return s.get("precision") or "float32"  # results from before the precision axis were all float32
+
+
 def _describe(s: dict[str, Any]) -> str:
-    return f"{s['preset']} {s['size']}x{s['size']} K={s['K']} budget={s['budget']}"
+    text = f"{s['preset']} {s['size']}x{s['size']} K={s['K']} budget={s['budget']}"
+    return text if _precision(s) == "float32" else f"{text} decoder={_precision(s)}"
 
 
 def pick_within_budget(result: dict[str, Any], budget_ms: float) -> dict[str, Any]:
@@ -543,15 +558,17 @@ def format_table(result: dict[str, Any]) -> str:
     def f(v, fmt):
         return "n/a" if v is None else format(v, fmt)
 
-    lines = [f"{'preset':<6} {'size':>4} {'budget':<10} {'K':>3} {'points':>7} {'kept':>5} {'enc ms':>8} "
+    lines = [f"{'preset':<6} {'size':>4} {'budget':<10} {'K':>3} {'dec':<4} {'points':>7} {'kept':>5} {'enc ms':>8} "
              f"{'rend ms':>8} {'peak MB':>8} {'PSNR':>6} {'SSIM':>6}  pareto"]
-    for s in sorted(result["settings"], key=lambda s: (s["preset"], s["size"], s["budget"], s["K"])):
-        lines.append(f"{s['preset']:<6} {s['size']:>4} {s['budget']:<10} {s['K']:>3} {s['points']:>7.0f} "
+    for s in sorted(result["settings"], key=lambda s: (s["preset"], s["size"], s["budget"], s["K"], _precision(s))):
+        dec = "bf16" if _precision(s) == "bfloat16" else "fp32"
+        lines.append(f"{s['preset']:<6} {s['size']:>4} {s['budget']:<10} {s['K']:>3} {dec:<4} {s['points']:>7.0f} "
                      f"{s['points_kept']:>5.2f} {f(s['encode_ms'], '8.1f')} {s['render_ms']:>8.1f} "
                      f"{f(s['peak_mem_mb'], '8.1f')} {f(s['psnr'], '6.2f')} {f(s['ssim'], '6.3f')}  "
                      f"{'*' if s['pareto'] else ''}{'  (untrained: timing only)' if s['untrained'] else ''}")
     for r in result.get("k20_over_k5") or []:
-        lines.append(f"K=20 / K=5 render time: {r['preset']} {r['size']}x{r['size']} {r['budget']}: "
+        lines.append(f"K=20 / K=5 render time: {r['preset']} {r['size']}x{r['size']} {r['budget']} "
+                     f"{_precision(r)}: "
                      f"{r['ratio']:.2f}x ({r['render_ms_k20']:.1f} / {r['render_ms_k5']:.1f} ms; paper: 1.54x)")
     g = result.get("growth")
     if g:
@@ -574,12 +591,14 @@ def write_pareto_png(path: Path, result: dict[str, Any]) -> None:
 
     scored = [s for s in result["settings"] if s["psnr"] is not None]
     series: dict[str, tuple[list[float], list[float]]] = {}
-    for key in sorted({(s["preset"], s["size"]) for s in scored}):
-        group = [s for s in scored if (s["preset"], s["size"]) == key]
-        series[f"{key[0]} {key[1]}px"] = ([s["render_ms"] for s in group], [s["psnr"] for s in group])
+    for key in sorted({(s["preset"], s["size"], _precision(s)) for s in scored}):
+        group = [s for s in scored if (s["preset"], s["size"], _precision(s)) == key]
+        name = f"{key[0]} {key[1]}px" + ("" if key[2] == "float32" else " bf16")
+        series[name] = ([s["render_ms"] for s in group], [s["psnr"] for s in group])
     front = pareto_front(result["settings"])
     series["Pareto front"] = ([s["render_ms"] for s in front], [s["psnr"] for s in front])
-    labels = {"Pareto front": [f"{s['size']} K{s['K']} {s['budget']}" for s in front]}
+    labels = {"Pareto front": [f"{s['size']} K{s['K']} {s['budget']}" + ("" if _precision(s) == "float32" else " bf16")
+                               for s in front]}
     title = "speed vs accuracy (mean over scenes)" + ("" if scored else ": no trained preset measured")
     save_png(path, scatter_plot_image(series, title, "render ms per frame", "PSNR (dB)", log_x=True, labels=labels,
                                       style=PlotStyle(width=900, height=560)))
