@@ -206,14 +206,35 @@ class _Prepared:
     f35: float | None   # EXIF focal length in 35 mm equivalent
 
 
+# FocalPlaneResolutionUnit -> mm: inch, cm, mm, um (1, "no unit", says nothing)
+_PLANE_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
+
+
+def _focal_35mm(sub, size: tuple[int, int]) -> float | None:
+    """The 35 mm-equivalent focal length of an EXIF sub-IFD: FocalLengthIn35mmFilm, else FocalLength
+    in mm times FocalPlaneXResolution (sensor pixels per unit) over the long side of the image the
+    resolution is given for (ExifImageWidth/Height, else the photo's ``size``), as COLMAP's reader
+    does (less its table of sensor widths by camera model).
+    None when the photo says neither or the result is implausible (under 4 or over 2000 mm)."""
+    f35 = sub.get(0xA405)
+    if f35:
+        return float(f35)
+    focal_mm, x_res, unit = sub.get(0x920A), sub.get(0xA20E), sub.get(0xA210, 2)
+    if not focal_mm or not x_res or unit not in _PLANE_UNIT_MM:
+        return None
+    exif_size = (sub.get(0xA002), sub.get(0xA003))
+    long_side = max(exif_size) if all(exif_size) else max(size)
+    f35 = 36.0 * float(focal_mm) * float(x_res) / _PLANE_UNIT_MM[unit] / float(long_side)
+    return f35 if 4.0 <= f35 <= 2000.0 else None
+
+
 def _exif_camera(path: Path) -> tuple[tuple, float | None]:
     try:
         with Image.open(path) as img:
             exif = img.getexif()
             sub = exif.get_ifd(0x8769)
             key = (exif.get(0x010F), exif.get(0x0110), sub.get(0x920A))
-            f35 = sub.get(0xA405)
-            return key, float(f35) if f35 else None
+            return key, _focal_35mm(sub, img.size)
     except Exception:  # EXIF is optional metadata; a broken block must not skip the photo
         return (None, None, None), None
 
@@ -299,8 +320,8 @@ def _extract(db: Path, image_dir: Path, prepared: list[_Prepared], config: SfMCo
 
 
 def _set_focal_priors(db: Path, prepared: list[_Prepared]) -> None:
-    """Use EXIF 35 mm-equivalent focal lengths as the initial focal (COLMAP's own EXIF lookup
-    is lost because we feed it re-encoded, EXIF-upright copies)."""
+    """Use EXIF 35 mm-equivalent focal lengths (:func:`_focal_35mm`) as the initial focal (COLMAP's
+    own EXIF lookup is lost because we feed it re-encoded, EXIF-upright copies)."""
     by_name = {p.rel: p for p in prepared}
     database = pycolmap.Database.open(db)
     try:

@@ -109,3 +109,31 @@ def test_a_capture_with_only_downscaled_copies_ingests_the_larger(synth_photo_fo
     assert {v.name for v in scene.views} <= {p.name for p in synth_photo_folder.iterdir()}
     assert Path(report.source) == capture / "images_4"  # the larger copy (160x120), not images_8 (80x60)
     assert all(v.width > 80 for v in scene.views)
+
+
+@pytest.mark.parametrize("exif_width, focal_px", [(None, 160.0), (320, 80.0), (100_000, None)])
+def test_exif_focal_length_and_focal_plane_resolution_seed_the_focal(tmp_path, exif_width, focal_px):
+    # no 35 mm equivalent: 4 mm at 40 px/mm is 160 px across the 160 px photo, or 80 px when EXIF says
+    # the photo was taken 320 px wide; "taken 100000 px wide" gives an implausible focal: no prior
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for k in range(2):
+        exif = Image.Exif()
+        sub = exif.get_ifd(0x8769)
+        sub[0x920A], sub[0xA20E], sub[0xA210] = 4.0, 40.0, 4  # FocalLength mm, FocalPlaneXResolution, unit mm
+        if exif_width:
+            sub[0xA002], sub[0xA003] = exif_width, exif_width * 3 // 4
+        rng = np.random.default_rng(k)
+        Image.fromarray(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)).save(folder / f"{k}.jpg", exif=exif)
+    report = IngestReport(source=str(folder), format="photos")
+    config = SfMConfig(progress=False, num_threads=1)
+    prepared = _prepare(sorted(folder.iterdir()), tmp_path / "work", config, report)
+    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
+    database = pycolmap.Database.open(tmp_path / "db.db")
+    try:
+        (camera,) = database.read_all_cameras()
+    finally:
+        database.close()
+    assert camera.has_prior_focal_length == (focal_px is not None)
+    if focal_px is not None:
+        assert abs(camera.params[0] - focal_px) < 1e-6
