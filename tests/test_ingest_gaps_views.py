@@ -97,10 +97,10 @@ def test_eval_interrupted_leaves_no_staging_folder(scenes, tmp_path, capsys, mon
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".pointweave_scenes")] == []
 
 
-@pytest.mark.parametrize("command, output", [("flythrough", "f.mp4"), ("export-ply", "p.ply")])
+@pytest.mark.parametrize("command, output", [("flythrough", "f.mp4"), ("export-ply", "p.ply"), ("view", "v")])
 def test_context_larger_than_the_scene_fails_at_once(scenes, tmp_path, capsys, command, output):
-    code, lines = _run(capsys, command, str(scenes / "tiny"), "--context", "5", "--untrained", "-o",
-                       str(tmp_path / output))
+    out = ["--output-dir" if command == "view" else "-o", str(tmp_path / output)]
+    code, lines = _run(capsys, command, str(scenes / "tiny"), "--context", "5", "--untrained", *out)
     assert code == 2
     _one_error(lines, scenes / "tiny", "3 views", 5, "lower --context")
     assert list(tmp_path.iterdir()) == []

@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.scenes import require_context_views
     from pipelines.render.config import FlythroughError
     from pipelines.viewer.app import ViewerApp, ViewerOptions, serve_notice
     from pipelines.viewer.source import load_source
@@ -45,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, value in (("--preview-width", args.preview_width), ("--render-width", args.render_width)):
         if not 8 <= value <= 2048:
             raise FlythroughError(f"{flag} must be 8-2048 pixels, got {value}")
+    require_context_views(Path(args.input), args.context, "view")  # before the model loads or SfM runs
     cfg = config_from_args(args)
     out = Path(args.output_dir)
     scene_dir = Path(args.scene_dir) if args.scene_dir else out / f"{Path(args.input).stem}_scene"
