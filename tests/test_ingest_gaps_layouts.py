@@ -137,3 +137,19 @@ def test_exif_focal_length_and_focal_plane_resolution_seed_the_focal(tmp_path, e
     assert camera.has_prior_focal_length == (focal_px is not None)
     if focal_px is not None:
         assert abs(camera.params[0] - focal_px) < 1e-6
+
+
+def test_the_readme_lists_every_layout():
+    from ingest.detect import FORMATS, NOT_PHOTOS, PHOTO_SUBFOLDERS
+
+    readme = (Path(__file__).resolve().parents[1] / "ingest" / "README.md").read_text()
+    table = readme.split("## Layouts accepted", 1)[1].split("\n## ", 1)[0]
+    for sub in PHOTO_SUBFOLDERS:
+        assert f"`{sub}/`" in table, sub
+    marks = {"photos": "JPEG", "video": ".mp4", "colmap": "sparse/0", "transforms_json": "transforms.json",
+             "llff": "poses_bounds.npy", "middlebury": "_par.txt", "dtu": "cameras.npz", "re10k": ".torch"}
+    assert set(marks) == set(FORMATS)
+    for fmt, mark in marks.items():
+        assert mark in table, fmt
+    assert "database.db" in table and "--images SUBDIR" in table and "sub-folders" in table
+    assert {"depth", "masks", "sparse"} <= NOT_PHOTOS and all(f"`{n}/`" in table for n in ("depth", "masks"))
