@@ -143,9 +143,11 @@ class RenderOptions:
         retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is all
             zeros, so the decoder sees only the point features and cues.
         decoder_precision: ``"float32"`` (default) or ``"bfloat16"``: the decoder's matrix products and
-            convolutions in bfloat16 (autocast; normalizations stay float32). The speed end of a
-            dial: 1.5x faster decoding on a CPU with AMX/AVX512-BF16 (slower on one without), about
-            0.002 of colour RMS from float32 (``pointweave bench`` measures it in dB).
+            convolutions in bfloat16 (autocast; normalizations stay float32), about 0.002 of colour
+            RMS from float32. Meant for GPUs and CPUs with native bfloat16; on this project's AMX CPU
+            the decoder alone ran 193 -> 128 ms at 256² in one run and a whole render showed no gain
+            in others, so measure it where it runs: ``pointweave bench --decoder-precisions float32
+            bfloat16``.
     """
 
     K: int | None = None

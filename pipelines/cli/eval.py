@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
                      if args.step else spread_index(scene, args.gap, args.max_entries))
         jobs.append((path, scene, index))
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
-                             seed=args.seed, point_budget=args.point_budget, k_min=args.k_min)
+                             seed=args.seed, point_budget=args.point_budget, k_min=args.k_min,
+                             decoder_precision=args.decoder_precision)
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "
@@ -97,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
                                        device=args.device)
         summary = summarize(rows)
         meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
-                "k_min": options.k_min, "point_budget": dataclasses.asdict(model.budget_for(options)),
+                "k_min": options.k_min, "decoder_precision": options.decoder_precision,
+                "point_budget": dataclasses.asdict(model.budget_for(options)),
                 "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
                 "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
                 "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
