@@ -7,7 +7,9 @@ views, 0-based) and *probes* (the even views). A fly-through of the inputs rende
 ``pointweave.cameras`` path made of exactly the probe cameras (PNG frames, lossless), and every frame
 is scored against its probe photo. The reference is ``pointweave eval`` of the same probes, each from
 its 2 nearest inputs (by camera distance), at the same size. Modes: ``per-frame`` (the default
-fly-through) and ``fixed`` (``--fixed-context``: one set for the whole video, the old behaviour).
+fly-through, ``--transition auto``), ``union`` / ``crossfade`` (``--transition union``: set switches rendered
+from both sets' views together; ``crossfade``: the two sets' renders blended) and ``fixed``
+(``--fixed-context``: one set for the whole video).
 
 Writes ``fidelity.json`` and ``fidelity.md`` (one row per scene: probes, eval PSNR/SSIM, each mode's
 PSNR/SSIM and its difference to eval) and, per scene and mode, the fly-through's PNG frames, its
@@ -37,6 +39,8 @@ from pipelines.sizes import size_type
 from pointweave.normalize import Similarity
 from pointweave.scene import SCENE_FILE, Scene
 from pointweave.views import fit_image, fit_intrinsics
+
+TRANSITION_OF = {"union": "union", "crossfade": "crossfade"}  # per-frame and fixed: the default ("auto")
 
 
 def load_scene(source: str, work: Path) -> Scene:
@@ -111,7 +115,7 @@ def measure(source: str, out: Path, size_arg: tuple[int, int] | None, modes: lis
         frames_dir = out / f"{name}_{mode}"
         cfg = FlythroughConfig(trajectory=str(cameras), size=size, output_format="images", overwrite=True,
                                checkpoint=checkpoint, fixed_context=(mode == "fixed"), progress=False,
-                               contact_frames=8)
+                               contact_frames=8, transition=TRANSITION_OF.get(mode, "auto"))
         summary = run_flythrough(inputs_dir, frames_dir, cfg)
         p, s = score_frames(read_png_frames(frames_dir), scene, probes, size)
         row[f"{mode}_psnr"], row[f"{mode}_ssim"] = float(np.mean(p)), float(np.mean(s))
@@ -140,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("-o", "--out", default="out/fidelity")
     ap.add_argument("--size", type=size_type(), default=None, help="WxH (default: the photos' aspect, long side 256)")
-    ap.add_argument("--modes", nargs="+", default=["per-frame", "fixed"], choices=["per-frame", "fixed"])
+    ap.add_argument("--modes", nargs="+", default=["per-frame", "fixed"],
+                    choices=["per-frame", "union", "crossfade", "fixed"])
     ap.add_argument("--checkpoint", default=None)
     args = ap.parse_args(argv)
     out = Path(args.out)

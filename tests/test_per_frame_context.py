@@ -40,8 +40,11 @@ def test_a_frame_at_a_capture_camera_gets_that_camera(n, views, jitter, seed):
     plan = plan_context(capture, capture, views)
     for i, frame in enumerate(plan.frames):
         for key, weight in frame.parts:
-            assert i in key and len(key) == views
+            assert i in key and len(key) in (views, views + 1)  # a union transition renders N + 1 views
             assert 0.0 < weight <= 1.0
+        if len(frame.parts) == 2:  # union transition: the frame's own set and its union with the next
+            (a, _), (b, _) = frame.parts
+            assert a < b or b < a
         assert sum(w for _, w in frame.parts) == pytest.approx(1.0)
         assert plan.orders[frame.parts[0][0]][0] == i or len(frame.parts) > 1 or plan.orders[frame.parts[0][0]]
 
@@ -68,7 +71,7 @@ def test_view_costs_rank_the_same_in_any_units(scale, shift_in_scene_units):
 def test_cross_fade_weights_are_continuous_along_a_path():
     capture = ring(16)
     path = ring(400, radius=4.0, arc=2 * np.pi * 0.999)
-    plan = plan_context(path, capture, 2, margin_spacings=1.0)
+    plan = plan_context(path, capture, 2, margin_spacings=1.0, transition="crossfade")
     # the weight of every set along the path, frame by frame
     keys = sorted(plan.orders, key=sorted)
     weights = np.array([[dict(f.parts).get(k, 0.0) for k in keys] for f in plan.frames])
@@ -78,13 +81,46 @@ def test_cross_fade_weights_are_continuous_along_a_path():
     assert hard.blended_frames == 0
 
 
+@pytest.mark.parametrize("transition", ["union", "crossfade"])
+def test_transitions_are_continuous_and_union_renders_the_swap_once(transition):
+    capture = ring(16)
+    path = ring(400, radius=4.0, arc=2 * np.pi * 0.999)
+    plan = plan_context(path, capture, 3, margin_spacings=1.0, transition=transition)
+    keys = sorted(plan.orders, key=sorted)
+    weights = np.array([[dict(f.parts).get(k, 0.0) for k in keys] for f in plan.frames])
+    assert np.abs(np.diff(weights, axis=0)).max() < 0.1  # nothing appears or leaves at once
+    assert np.allclose(weights.sum(1), 1.0)
+    for frame in plan.frames:
+        sizes = sorted(len(k) for k, _ in frame.parts)
+        if transition == "crossfade":
+            assert sizes in ([3], [3, 3])
+        else:  # never two different 3-view sets blended: the frame's set, or it with its union, or the union alone
+            assert sizes in ([3], [4], [3, 4])
+    if transition == "union":
+        assert any(len(f.parts) == 1 and len(f.parts[0][0]) == 4 for f in plan.frames)  # the swap: one render
+    with pytest.raises(ValueError, match="transition"):
+        plan_context(path, capture, 3, transition="dissolve")
+
+
+def test_auto_transition_is_union_except_around_an_object():
+    from pipelines.render.frame_context import resolve_transition
+
+    around = ring(12)  # cameras round a point, all looking at it
+    eyes = np.stack([np.linspace(-1.0, 1.0, 8), np.zeros(8), np.full(8, -4.0)], -1)
+    forward = look_at_w2c(eyes, eyes + np.array([0.0, 0.0, 4.0]), UP)  # a sideways sweep, all looking ahead
+    assert resolve_transition("auto", around) == "crossfade"
+    assert resolve_transition("auto", forward) == "union"
+    assert resolve_transition("crossfade", forward) == "crossfade"
+    assert resolve_transition("union", around) == "union"
+
+
 def test_near_duplicate_views_are_not_both_chosen():
     capture = ring(8)
     doubled = torch.cat([capture, capture.clone()])  # every photo twice, at the same place
     doubled[8:, :3, 3] += 1e-9
     plan = plan_context(capture[:1], doubled, 2)
-    members = sorted(plan.frames[0].parts[0][0])
-    assert len({m % 8 for m in members}) == 2
+    for key, _ in plan.frames[0].parts:  # the set and, at a switch, its union with the next: no photo twice
+        assert len({m % 8 for m in key}) == len(key) >= 2
 
 
 class _Points:  # what point_set_bytes measures: the tensors of a PointSet

@@ -79,8 +79,9 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
                            help="adaptive K per pixel: pixels with few points nearby attend over as few as N "
                                 "candidates (0: a fixed K everywhere; default: the preset's)")
         group.add_argument("--decoder-precision", choices=("float32", "bfloat16"), default=None,
-                           help="bfloat16: decode 1.5x faster on CPUs with AMX/AVX512-BF16 (and GPUs), ~0.002 colour "
-                                "RMS from float32 (default float32)")
+                           help="bfloat16: the decoder under bfloat16 autocast, for GPUs and CPUs with native "
+                                "bfloat16 (~0.002 colour RMS from float32; time it with `pointweave bench "
+                                "--decoder-precisions`); default float32")
     if not point_budget:
         return
     from pointweave.model.budget import BUDGET_SETTINGS
@@ -111,8 +112,12 @@ def add_context_arguments(parser: argparse.ArgumentParser) -> None:
                        help="encode one set of views for the whole video (fastest; frames far from those "
                             "views get worse) instead of the views that serve each frame")
     group.add_argument("--blend", type=number_in(float, 0, 100), default=1.0, metavar="SPACINGS",
-                       help="cross-fade width round a change of context set, in capture spacings of camera "
+                       help="transition width round a change of context set, in capture spacings of camera "
                             "motion (default 1; 0 switches hard, fastest)")
+    group.add_argument("--transition", choices=("auto", "union", "crossfade"), default="auto",
+                       help="union: frames at a switch render from both sets' views together, so nothing is "
+                            "drawn twice; crossfade: blend the two sets' renders; auto (default): union except "
+                            "around an object")
 
 
 def add_render_arguments(parser: argparse.ArgumentParser, default_frames: int = 120) -> None:
@@ -153,6 +158,7 @@ def config_from_args(args: argparse.Namespace):
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
         "fixed_context": "fixed_context", "output_format": "output_format", "blend": "blend",
+        "transition": "transition",
     }
     kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
     kwargs["progress"] = not getattr(args, "quiet", False)

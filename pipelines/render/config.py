@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from pipelines.render.context_choice import DEFAULT_MARGIN
+from pipelines.render.context_choice import DEFAULT_MARGIN, TRANSITIONS
 from pipelines.render.frame_sinks import OUTPUT_FORMATS
 from pointweave.errors import PointWeaveError
 
@@ -56,8 +56,12 @@ class FlythroughConfig:
         fixed_context: encode one set of views (chosen to cover the Scene) for the whole video
             instead of the views that serve each frame: one encode, the fastest, but frames far
             from those views are worse.
-        blend: width of the cross-fade round a context switch, in capture spacings of camera
+        blend: width of the transition round a context switch, in capture spacings of camera
             motion (0: switch hard).
+        transition: ``"union"`` (render the switch from both sets' union of views), ``"crossfade"``
+            (blend the two sets' renders) or ``"auto"`` (union except around an object; see
+            :func:`pipelines.render.frame_context.resolve_transition` and
+            :mod:`pipelines.render.context_choice`).
         output_format: ``mp4`` (H.264) or ``images`` (a folder of PNG frames).
         K: candidates per ray (default: the preset's).
         chunk: target pixels per render chunk (default: from ``memory_budget_mb``).
@@ -86,6 +90,7 @@ class FlythroughConfig:
     context: int | None = None
     fixed_context: bool = False
     blend: float = DEFAULT_MARGIN
+    transition: str = "auto"
     output_format: str = "mp4"
     K: int | None = None
     chunk: int | None = None
@@ -117,6 +122,8 @@ def check_options(cfg: FlythroughConfig) -> None:
         raise FlythroughError(f"--context must be 2-8, got {cfg.context}")
     if cfg.output_format not in OUTPUT_FORMATS:
         raise FlythroughError(f"--output-format must be one of {', '.join(OUTPUT_FORMATS)}, got {cfg.output_format!r}")
+    if cfg.transition not in (*TRANSITIONS, "auto"):
+        raise FlythroughError(f"--transition must be auto, {' or '.join(TRANSITIONS)}, got {cfg.transition!r}")
     if not (np.isfinite(cfg.blend) and cfg.blend >= 0):
         raise FlythroughError(f"--blend must be a number of capture spacings >= 0, got {cfg.blend}")
     checks = [("--fps", cfg.fps, cfg.fps is None or 0 < cfg.fps <= 240, "> 0 and <= 240"),

@@ -11,11 +11,16 @@ first: a camera placed exactly at a capture camera always gets it). Views closer
 :data:`DUPLICATE_SPACINGS` capture spacings to a chosen one are skipped: they add no baseline and
 would make the set's normalization degenerate.
 
-**No popping.** A set changes where the ``N``-th and ``(N+1)``-th cheapest views swap, so near
-that point the frame is rendered with both sets (the ``N``-th view in one, the ``(N+1)``-th in the
-other) and cross-faded with weight ``0.5 · max(0, 1 - gap / margin)`` for the second set, ``gap``
-being their cost difference. At the swap both weigh 0.5, away from it only one set is rendered, and
-the weights vary continuously with the camera, so a smooth path gives a smooth video.
+**No popping, no doubles.** A set changes where the ``N``-th and ``(N+1)``-th cheapest views swap.
+With ``w = 0.5 · max(0, 1 - gap / margin)`` (``gap`` their cost difference), the ``"union"``
+transition (the default) renders a frame near the swap from its own set A and from the union U of
+A and the other set B (``N + 1`` views), U weighing ``2w``: at the swap U alone is rendered on both
+sides, away from it A alone. The ``"crossfade"`` transition instead blends the renders of A and B
+(B weighing ``w``): where A and B disagree on depth that blend draws the object twice, half
+transparent, at every switch, while A ⊂ U, so the blended renders disagree only by one view's
+points, and the frame at the swap is one render (measured in ``scripts/flythrough_fidelity.py``
+``--modes per-frame crossfade``). Either way the weights vary continuously with the camera, so a
+smooth path gives a smooth video.
 
 Sets are keyed by their members; a set's view order (``views[0]`` is the normalization identity,
 the model retrieves colours from the first and last views) is fixed when it is first met, so the
@@ -37,12 +42,13 @@ from pipelines.render.pose_math import centres_of, forwards_of
 from pipelines.render.support import capture_geometry
 from pointweave.normalize import MIN_RELATIVE_BASELINE
 
-__all__ = ["BEHIND_PENALTY", "ContextPlan", "FrameContext", "PointSetCache", "fixed_plan", "plan_context",
-           "point_set_bytes", "view_costs", "scene_depth"]
+__all__ = ["BEHIND_PENALTY", "TRANSITIONS", "ContextPlan", "FrameContext", "PointSetCache", "fixed_plan",
+           "plan_context", "point_set_bytes", "view_costs", "scene_depth"]
 
 BEHIND_PENALTY = 10.0
 DUPLICATE_SPACINGS = 0.05
 DEFAULT_MARGIN = 1.0  # in capture spacings: on a ring, the cross-fade spans the whole way between two photos
+TRANSITIONS = ("union", "crossfade")  # what plan_context takes; the fly-through also has "auto" (frame_context)
 
 
 def scene_depth(w2c, near: np.ndarray | None = None, far: np.ndarray | None = None) -> float:
@@ -136,10 +142,13 @@ def fixed_plan(views: list[int], frames: int) -> ContextPlan:
 
 
 def plan_context(path_w2c, capture_w2c, num_views: int, depth: float | None = None,
-                 margin_spacings: float = DEFAULT_MARGIN) -> ContextPlan:
+                 margin_spacings: float = DEFAULT_MARGIN, transition: str = "union") -> ContextPlan:
     """The per-frame context of cameras ``path_w2c (F, 4, 4)`` over capture views ``(N, 4, 4)``
-    (same frame). ``margin_spacings`` (> 0) sets how wide the cross-fade round a switch is, in
-    capture spacings of camera motion; 0 switches hard."""
+    (same frame). ``margin_spacings`` (> 0) sets how wide the transition round a switch is, in
+    capture spacings of camera motion; 0 switches hard. ``transition``: ``"union"`` or ``"crossfade"``
+    (module docstring)."""
+    if transition not in TRANSITIONS:
+        raise ValueError(f"transition must be one of {', '.join(TRANSITIONS)}, got {transition!r}")
     cap = _np(capture_w2c)
     n = len(cap)
     if not 1 <= num_views <= n:
@@ -165,13 +174,24 @@ def plan_context(path_w2c, capture_w2c, num_views: int, depth: float | None = No
             gap = row[ranked[num_views]] - row[ranked[num_views - 1]]
             w = 0.5 * max(0.0, 1.0 - gap / margin)
             if w > 1e-3:
-                second = frozenset(ranked[:num_views - 1] + [ranked[num_views]])
-                parts = [(first, 1.0 - w), (second, w)]
+                parts = _transition(first, ranked, num_views, w, transition)
         for key, _ in parts:
             if key not in plan.orders:
                 plan.orders[key] = _order_for(sorted(key), row)
         plan.frames.append(FrameContext(parts))
     return plan
+
+
+def _transition(first: frozenset, ranked: list[int], num_views: int, w: float,
+                transition: str) -> list[tuple[frozenset, float]]:
+    """The parts of a frame whose ``N``-th and ``(N+1)``-th views are ``w`` (0…0.5) from swapping."""
+    if transition == "crossfade":
+        return [(first, 1.0 - w), (frozenset(ranked[:num_views - 1] + [ranked[num_views]]), w)]
+    union = frozenset(ranked[:num_views + 1])
+    t = min(1.0, 2.0 * w)
+    if t > 1.0 - 1e-3:
+        return [(union, 1.0)]
+    return sorted([(first, 1.0 - t), (union, t)], key=lambda part: -part[1])
 
 
 def point_set_bytes(points) -> int:

@@ -12,7 +12,7 @@ from pipelines.render.context_choice import ContextPlan, fixed_plan, plan_contex
 from pipelines.render.trajectories import classify_layout
 from pointweave.scene import Scene
 
-__all__ = ["context_plan", "default_context_count"]
+__all__ = ["context_plan", "default_context_count", "resolve_transition"]
 
 
 def default_context_count(scene: Scene) -> int:
@@ -39,4 +39,21 @@ def context_plan(enc, w2c: Tensor, key_w2c: Tensor, cfg: FlythroughConfig) -> Co
     near = np.array([np.nan if v.near is None else v.near / scale for v in enc.scene.views])
     far = np.array([np.nan if v.far is None else v.far / scale for v in enc.scene.views])
     depth = scene_depth(key_w2c, near, far)
-    return plan_context(w2c, key_w2c, V, depth=depth, margin_spacings=cfg.blend)
+    return plan_context(w2c, key_w2c, V, depth=depth, margin_spacings=cfg.blend,
+                        transition=resolve_transition(cfg.transition, key_w2c))
+
+
+def resolve_transition(transition: str, capture_w2c: Tensor) -> str:
+    """``"auto"``: ``"union"`` for forward-facing and walk-through captures, ``"crossfade"`` around an object.
+
+    Measured with ``scripts/flythrough_fidelity.py --modes union crossfade`` (shipped weights, frames at
+    held-out photos, 2 views per set; union − crossfade, PSNR): desk_corner (forward) +0.67 dB, SSIM 0.897 ->
+    0.918, visibly free of the doubled laptop and penguin. Around objects it is mixed: templeRing +0.28,
+    fountain_p11 +0.02, otter −0.09, fox −0.13, templeSparseRing −0.17 dB (SSIM never lower), and on the
+    sparse ring the union's frames step more at a switch than elsewhere (tests/test_per_frame_context.py),
+    so objects keep the cross-fade.
+    """
+    if transition != "auto":
+        return transition
+    layout = classify_layout(capture_w2c) if capture_w2c.shape[0] >= 3 else "forward"
+    return "crossfade" if layout == "object" else "union"
