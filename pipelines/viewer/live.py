@@ -128,6 +128,9 @@ class LiveRenderer:
         self.model, self.scene, self.similarity = model, scene, similarity
         self.capture_w2c = capture_w2c.to(torch.float64)
         self.capture: CaptureGeometry = capture_geometry(self.capture_w2c)
+        from pipelines.render.frame_context import resolve_transition
+
+        self.transition = resolve_transition("auto", self.capture_w2c)  # as the fly-through's default
         self.names = names
         self.depth = depth
         self.cache = cache
@@ -176,7 +179,8 @@ class LiveRenderer:
         if self.renderer is None:
             return []
         V = min(self.settings.views, len(self.names))
-        plan = plan_context(w2c[None], self.capture_w2c, V, depth=self.depth, margin_spacings=DEFAULT_MARGIN)
+        plan = plan_context(w2c[None], self.capture_w2c, V, depth=self.depth, margin_spacings=DEFAULT_MARGIN,
+                            transition=self.transition)
         for key, _ in plan.frames[0].parts:
             self.plan.orders.setdefault(key, plan.orders[key])
         return plan.frames[0].parts
