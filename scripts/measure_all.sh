@@ -77,7 +77,8 @@ bench_model() {  # #4: encode/render per 256² frame, stage shares, both presets
 }
 bench() {  # #7: the speed/accuracy grid, Pareto plot, --budget-ms
   run bench "$PY" -m pipelines.cli bench "$DATA/middlebury_templeRing" "$DATA/fox" "$DATA/llff_fern" \
-    -o "$OUT/bench" --sizes 128 256 --clock cpu --budget-ms 500 --overwrite "${ck[@]}"
+    -o "$OUT/bench" --sizes 128 256 --clock cpu --budget-ms 500 --decoder-precisions float32 bfloat16 \
+    --overwrite "${ck[@]}"
 }
 bench_flythrough() {  # #6: 120-frame temple fly-through time split, 1080p frame memory
   run bench_flythrough "$PY" scripts/bench_flythrough.py --frames 120 --size 256x256 --out "$OUT/flythrough" \
