@@ -130,3 +130,15 @@ def test_decoder_precision_is_a_bench_axis(scene_dir, tmp_path):
         main(["bench", str(scene_dir), "-o", str(tmp_path / "bad"), "--quick", "--decoder-precisions", "float16"])
     assert exc.value.code == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_scene_too_small_for_a_triplet_fails_in_one_line(tmp_path, capsys):
+    from synth.scenes import ProceduralConfig, write_scene
+
+    small = tmp_path / "two"
+    write_scene(5, small, ProceduralConfig(size=(32, 32)), num_views=2)
+    out = tmp_path / "bench"
+    assert main(["bench", str(small), "-o", str(out), "--quick", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 views" in err[0] and "needs at least 3" in err[0] and "--gap" in err[0]
+    assert not out.exists()

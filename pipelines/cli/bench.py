@@ -125,6 +125,12 @@ def run(args: argparse.Namespace) -> int:
                   checkpoint=args.checkpoint, seed=args.seed, progress=not args.quiet)
     cfg.check()
     scenes = [(Path(p).name, scene_for(Path(p), out.parent / ".pointweave_scenes")) for p in args.inputs]
+    from pipelines.cli.scenes import INGEST_MORE, too_few_views
+
+    for raw, (_, scene) in zip(args.inputs, scenes, strict=True):  # a triplet needs views i, i + gap between
+        if len(scene) < args.gap + 1:
+            raise too_few_views(raw, len(scene), args.gap + 1, f"bench --gap {args.gap} (context views {args.gap} "
+                                "apart and the targets between)", f"lower --gap (2 needs 3 views) {INGEST_MORE}")
     with cli_warnings("bench"):
         result = run_bench(scenes, cfg)
     with atomic_dir(out, overwrite=args.overwrite) as tmp:

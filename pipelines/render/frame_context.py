@@ -34,7 +34,8 @@ def context_plan(enc, w2c: Tensor, key_w2c: Tensor, cfg: FlythroughConfig) -> Co
         return fixed_plan(enc.context, w2c.shape[0])
     V = cfg.context or min(PER_FRAME_CONTEXT, len(enc.scene))
     if V > len(enc.scene):
-        raise FlythroughError(f"{enc.scene.path}: --context {V} but the Scene has only {len(enc.scene)} views")
+        raise FlythroughError(f"{enc.scene.root}: {len(enc.scene)} views, but --context {V} needs at least {V}; "
+                              f"lower --context (2 is the least), or add photos and ingest again")
     scale = enc.similarity.scale
     near = np.array([np.nan if v.near is None else v.near / scale for v in enc.scene.views])
     far = np.array([np.nan if v.far is None else v.far / scale for v in enc.scene.views])

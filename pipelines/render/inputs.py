@@ -177,7 +177,8 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     t0 = time.perf_counter()
     V = cfg.context or default_context_count(scene)
     if V > len(scene):
-        raise FlythroughError(f"{scene.path}: --context {V} but the Scene has only {len(scene)} views")
+        raise FlythroughError(f"{scene.root}: {len(scene)} views, but --context {V} needs at least {V}; "
+                              f"lower --context (2 is the least), or add photos and ingest again")
     context = select_context(scene, V)
     first = scene.views[context[0]]
     enc_size = encode_size_for(cfg, (first.height, first.width))
