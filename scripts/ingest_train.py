@@ -21,6 +21,7 @@ survives an interruption; rerunning the same command resumes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -313,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
             row["status"], row["error"] = result["status"], result["error"]
             print(f"{prefix}: {row['status']} after {row['seconds']:.0f} s: {row['error']}", flush=True)
         save()
-    shutil.rmtree(cache / ".tmp", ignore_errors=True)
+    with contextlib.suppress(OSError):  # only when empty: another run on the same cache may be working in it
+        (cache / ".tmp").rmdir()
     failed = [n for n in order if rows_by_name[n]["status"] not in ("ok", "partial", "cached")]
     print(f"done in {time.perf_counter() - start_all:.0f} s; {len(order) - len(failed)}/{len(order)} posed"
           + (f"; failed: {', '.join(failed)}" if failed else ""), flush=True)
