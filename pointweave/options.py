@@ -148,6 +148,12 @@ class RenderOptions:
             the decoder alone ran 193 -> 128 ms at 256² in one run and a whole render showed no gain
             in others, so measure it where it runs: ``pointweave bench --decoder-precisions float32
             bfloat16``.
+        decoder_border: pixels of edge-replicated decoder input added round the frame and cropped off
+            again (0: none), so the decoder's zero padding does not draw a coloured line along the
+            frame's edge. Shipped weights, 256², ``pointweave eval``'s 10 triplets: fox 26.46 -> 26.52
+            dB (its outer 2 px +0.6 dB on 4 triplets), templeRing +0.005, fern +0.004, templeSparseRing
+            and Sacré-Cœur ±0.000; the decoder sees 6 % more pixels. Frames decoded in tiles (over
+            2¹⁹ pixels) are not padded.
     """
 
     K: int | None = None
@@ -158,6 +164,7 @@ class RenderOptions:
     knn_backend: Literal["auto", "kdtree", "torch"] = "auto"
     retrieval: bool = True
     decoder_precision: Literal["float32", "bfloat16"] = "float32"
+    decoder_border: int = 4
 
     def __post_init__(self) -> None:
         if isinstance(self.point_budget, dict):  # from asdict() output (JSON, checkpoints)
@@ -173,6 +180,9 @@ class RenderOptions:
             raise PointWeaveError(f"render option chunk must be an integer >= {MIN_CHUNK} pixels, got {self.chunk!r}")
         if self.knn_backend not in KNN_BACKENDS:
             raise PointWeaveError(f"unknown knn backend {self.knn_backend!r}; valid: {', '.join(KNN_BACKENDS)}")
+        if not (_is_int(self.decoder_border) and 0 <= self.decoder_border <= 64):
+            raise PointWeaveError(f"render option decoder_border must be an integer 0-64 pixels, got "
+                                  f"{self.decoder_border!r}")
         if self.decoder_precision not in DECODER_PRECISIONS:
             raise PointWeaveError(f"unknown decoder precision {self.decoder_precision!r}; valid: "
                                   f"{', '.join(DECODER_PRECISIONS)}")
@@ -191,7 +201,7 @@ class RenderOptions:
         k_min = self.k_min if self.k_min is not None and 1 <= self.k_min < K else None  # 0 or >= K: a fixed K
         return RenderPlan(K=K, trained_k=int(trained_k), chunk=chunk, k_min=k_min, k_radius=float(self.k_radius),
                           knn_backend=self.knn_backend, retrieval=bool(self.retrieval),
-                          decoder_precision=self.decoder_precision)
+                          decoder_precision=self.decoder_precision, decoder_border=int(self.decoder_border))
 
 
 @dataclass(frozen=True)
@@ -201,7 +211,7 @@ class RenderPlan:
     Attributes:
         K: candidates per ray; trained_k: the K the decoder was trained with (the entropy reference).
         chunk: target pixels per chunk. k_min: adaptive K's step, or None for a fixed K.
-        k_radius, knn_backend, retrieval, decoder_precision: as in :class:`RenderOptions`.
+        k_radius, knn_backend, retrieval, decoder_precision, decoder_border: as in :class:`RenderOptions`.
     """
 
     K: int
@@ -212,6 +222,7 @@ class RenderPlan:
     knn_backend: str
     retrieval: bool
     decoder_precision: str = "float32"
+    decoder_border: int = 0
 
     @property
     def adaptive(self) -> bool:

@@ -124,7 +124,7 @@ def test_the_decoder_sees_the_entropy_rescaled_to_the_presets_k(scene, monkeypat
     C = model.cfg.point_dim
     with torch.no_grad():
         for K in (model.cfg.knn_k, 7):
-            out = model.render(points, tgt, K=K)
+            out = model.render(points, tgt, RenderOptions(decoder_border=0), K=K)  # unpadded: pixel for pixel
             entropy_in = seen[-1][:, C + 2]
             factor = 1.0 if K == model.cfg.knn_k else math.log(model.cfg.knn_k + 1) / math.log(K + 1)
             if K == model.cfg.knn_k:  # exactly the raw cue at the preset's K: the trained behaviour is unchanged

@@ -201,3 +201,27 @@ def test_bfloat16_decoder_stays_close_to_float32_and_returns_float32():
     scale = full.abs().max().item()
     assert err.max().item() > 0  # it did run in bfloat16
     assert err.max().item() < 0.05 * max(scale, 1e-3)  # bfloat16 keeps ~3 significant digits per product
+
+
+def test_decoder_border_changes_the_frame_edge_most_and_is_validated():
+    import torch
+
+    from pointweave.model import PointWeave
+    from pointweave.model.synthetic import toy_views
+
+    torch.manual_seed(0)
+    model = PointWeave("cpu").eval()
+    ctx, tgt = toy_views(height=32, width=32, targets=1, seed=0)
+    with torch.inference_mode():
+        pts = model.encode(ctx)
+        plain = model.render(pts, tgt, RenderOptions(decoder_border=0)).image
+        padded = model.render(pts, tgt, RenderOptions(decoder_border=4)).image
+    assert padded.shape == plain.shape and torch.isfinite(padded).all()
+    diff = (padded - plain).abs().mean(2)[0, 0]  # (H, W)
+    edge = torch.zeros_like(diff, dtype=torch.bool)
+    edge[:1], edge[-1:], edge[:, :1], edge[:, -1:] = True, True, True, True
+    assert diff[edge].mean() > 3 * diff[~edge].mean()  # the zero padding's fringe is what moves
+    assert RenderOptions().plan(20, "cpu").decoder_border == 4
+    for bad in (-1, 65, 2.5, True):
+        with pytest.raises(PointWeaveError, match="decoder_border"):
+            RenderOptions(decoder_border=bad)

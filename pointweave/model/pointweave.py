@@ -244,7 +244,7 @@ class PointWeave(nn.Module):
         cues = Cues.from_rays(rays, H, W)
         with timer("decoder"):
             rgb = decode(self.decoder, z, cues.decoder_input(entropy_scale(plan, rays.slots, H, W)), wmap,
-                         plan.decoder_precision)
+                         plan.decoder_precision, plan.decoder_border)
         return RenderOutput(image=rgb, depth=cues.depth, mass=cues.mass, entropy=cues.entropy, gap=cues.gap,
                             perp=cues.perp, features=z, context=wmap, count=rays.count.reshape(B, H, W))
 

@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, fields
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from ..cameras import Cameras
@@ -358,15 +359,27 @@ TILED_DECODE_PIXELS = 1 << 19  # frames above this decode in tiles (bounded memo
 
 
 
-def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor, precision: str = "float32") -> Tensor:
+def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor, precision: str = "float32",
+           border: int = 0) -> Tensor:
     """φ_Z([Z, cues]) + φ_W(W) → NAFNet → RGB ``(B, 3, H, W)`` float32; z ``(B, C, H, W)``, cues ``(B, 5, H, W)``
-    from :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``; ``precision`` ``"bfloat16"``: under autocast.
+    from :meth:`Cues.decoder_input`, wmap ``(B, 5·V_c, H, W)``; ``precision`` ``"bfloat16"``: under autocast;
+    ``border``: pixels of edge-replicated input round the frame, cropped off the output
+    (:attr:`RenderOptions.decoder_border <pointweave.options.RenderOptions>`; not for tiled frames).
 
     Without autograd on the CPU: :mod:`.tiled_decode`'s channels-last path, in tiles above
     ``TILED_DECODE_PIXELS`` (the same function to 1e-5; the module forward stays the training path)."""
+    H, W = z.shape[-2:]
+    fast = not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled()
+    if fast and H * W > TILED_DECODE_PIXELS:
+        border = 0  # the tiles bound memory; a padded copy of the inputs would not
+    if border:
+        z, cues, wmap = (F.pad(t, (border,) * 4, mode="replicate") for t in (z, cues, wmap))
     with torch.autocast(z.device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16"):
-        if not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled():
-            if z.shape[-2] * z.shape[-1] > TILED_DECODE_PIXELS:
-                return decode_tiled(decoder, z, wmap, cues=cues).float()
-            return decode_fast(decoder, torch.cat([z, cues], dim=1), wmap).float()
-        return decoder(torch.cat([z, cues], dim=1), wmap).float()
+        if fast and H * W > TILED_DECODE_PIXELS:
+            rgb = decode_tiled(decoder, z, wmap, cues=cues)
+        elif fast:
+            rgb = decode_fast(decoder, torch.cat([z, cues], dim=1), wmap)
+        else:
+            rgb = decoder(torch.cat([z, cues], dim=1), wmap)
+    rgb = rgb.float()
+    return rgb[..., border:border + H, border:border + W].contiguous() if border else rgb
