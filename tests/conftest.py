@@ -41,3 +41,26 @@ def synth_photo_folder(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("synth_photos")
     write_photo_folder(0, folder, num_photos=8, size=(120, 160))
     return folder
+
+
+def extracted_database(paths, tmp_path: Path, **sfm_options):
+    """``paths`` prepared and their SIFT features extracted as the photo ingest does (``ingest.photos``), into
+    ``tmp_path / "db.db"``: ``(prepared, read)`` where ``read(fn)`` calls ``fn`` on the opened COLMAP database."""
+    import pycolmap
+
+    from ingest.photos import SfMConfig, _extract, _prepare
+    from ingest.report import IngestReport
+
+    report = IngestReport(source=str(tmp_path), format="photos")
+    config = SfMConfig(progress=False, **sfm_options)
+    prepared = _prepare(list(paths), tmp_path / "work", config, report)
+    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
+
+    def read(fn):
+        database = pycolmap.Database.open(tmp_path / "db.db")
+        try:
+            return fn(database)
+        finally:
+            database.close()
+
+    return prepared, read

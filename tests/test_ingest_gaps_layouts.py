@@ -12,12 +12,13 @@ import ingest_folders as F
 import numpy as np
 import pycolmap
 import pytest
+from conftest import extracted_database
 from PIL import Image
 
 from ingest import ingest_any
 from ingest.detect import detect
 from ingest.formats import ImportOptions
-from ingest.photos import SfMConfig, _extract, _map, _prepare
+from ingest.photos import SfMConfig, _map
 from ingest.report import IngestReport
 
 
@@ -39,19 +40,12 @@ def test_photos_of_one_size_from_different_exif_cameras_get_separate_intrinsics(
                "b0": ("Apple", "iPhone 13", 5.1), "c0": ("Canon", "EOS R6", 50.0),  # same body, other lens
                "d0": (None, None, None)}
     paths = [_exif_photo(folder / f"{name}.jpg", k, *cam) for k, (name, cam) in enumerate(cameras.items())]
-    report = IngestReport(source=str(folder), format="photos")
-    config = SfMConfig(progress=False, num_threads=1)
-    prepared = _prepare(paths, tmp_path / "work", config, report)
+    prepared, read = extracted_database(paths, tmp_path, num_threads=1)
     group = {p.name[:2]: p.rel.split("/")[0] for p in prepared}
     assert group["a0"] == group["a1"] and len(set(group.values())) == 4
-    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
-    database = pycolmap.Database.open(tmp_path / "db.db")
-    try:
-        by_camera = {}
-        for img in database.read_all_images():
-            by_camera.setdefault(img.camera_id, []).append(img.name.split("/")[0])
-    finally:
-        database.close()
+    by_camera = {}
+    for img in read(lambda database: database.read_all_images()):
+        by_camera.setdefault(img.camera_id, []).append(img.name.split("/")[0])
     assert len(by_camera) == 4  # one COLMAP camera (intrinsics) per EXIF camera, all photos 80x60
 
 
@@ -125,15 +119,8 @@ def test_exif_focal_length_and_focal_plane_resolution_seed_the_focal(tmp_path, e
             sub[0xA002], sub[0xA003] = exif_width, exif_width * 3 // 4
         rng = np.random.default_rng(k)
         Image.fromarray(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)).save(folder / f"{k}.jpg", exif=exif)
-    report = IngestReport(source=str(folder), format="photos")
-    config = SfMConfig(progress=False, num_threads=1)
-    prepared = _prepare(sorted(folder.iterdir()), tmp_path / "work", config, report)
-    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
-    database = pycolmap.Database.open(tmp_path / "db.db")
-    try:
-        (camera,) = database.read_all_cameras()
-    finally:
-        database.close()
+    _, read = extracted_database(sorted(folder.iterdir()), tmp_path, num_threads=1)
+    (camera,) = read(lambda database: database.read_all_cameras())
     assert camera.has_prior_focal_length == (focal_px is not None)
     if focal_px is not None:
         assert abs(camera.params[0] - focal_px) < 1e-6

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
-from conftest import shared_set
+from conftest import extracted_database, shared_set
 from PIL import Image
 
 from ingest.accuracy import pose_accuracy
@@ -18,7 +18,7 @@ from ingest.errors import IngestError
 from ingest.formats import ImportOptions
 from ingest.formats.colmap_model import import_colmap
 from ingest.formats.middlebury import read_par
-from ingest.photos import SfMConfig, _extract, _prepare, choose_matching, ingest_photos
+from ingest.photos import SfMConfig, _prepare, choose_matching, ingest_photos
 from ingest.report import REPORT_FILE, IngestReport
 from pipelines.cli import main
 from pointweave.errors import OutputExistsError
@@ -181,16 +181,9 @@ def test_exif_35mm_focal_becomes_the_initial_focal(tmp_path):
         exif = Image.Exif()
         exif.get_ifd(0x8769)[0xA405] = 28  # FocalLengthIn35mmFilm
         Image.fromarray(_texture(120, 160, k)).save(folder / f"{k}.jpg", exif=exif, quality=95)
-    report = IngestReport(source=str(folder), format="photos")
-    config = SfMConfig(progress=False)
-    prepared = _prepare(sorted(folder.iterdir()), tmp_path / "work", config, report)
+    prepared, read = extracted_database(sorted(folder.iterdir()), tmp_path)
     assert [p.f35 for p in prepared] == [28.0, 28.0]
-    _extract(tmp_path / "db.db", tmp_path / "work", prepared, config, report)
-    database = pycolmap.Database.open(tmp_path / "db.db")
-    try:
-        (camera,) = database.read_all_cameras()
-    finally:
-        database.close()
+    (camera,) = read(lambda database: database.read_all_cameras())
     assert camera.has_prior_focal_length
     assert abs(camera.params[0] - 28 / 36 * 160) < 1e-6
 

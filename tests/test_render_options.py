@@ -177,22 +177,25 @@ def test_decoder_precision_is_validated_and_reaches_the_plan():
         RenderOptions(decoder_precision="float16")
 
 
-def test_bfloat16_decoder_stays_close_to_float32_and_returns_float32():
-    import torch
-
-    from pointweave.model import PointWeave
-    from pointweave.model.synthetic import toy_views
-
+def _toy_points(trained_looking_decoder: bool = False):
+    """A seeded cpu model (optionally with non-zero residual scalers β, γ, which start at zero and would hide
+    the decoder blocks), its points of a 32² toy scene and the target cameras."""
     torch.manual_seed(0)
     model = PointWeave("cpu").eval()
-    with torch.no_grad():  # trained-looking residual branches (zero-initialised β, γ would hide the decoder)
-        for blk in model.decoder.modules():
-            if hasattr(blk, "beta"):
-                blk.beta.normal_(0, 0.3)
-                blk.gamma.normal_(0, 0.3)
+    if trained_looking_decoder:
+        with torch.no_grad():
+            for blk in model.decoder.modules():
+                if hasattr(blk, "beta"):
+                    blk.beta.normal_(0, 0.3)
+                    blk.gamma.normal_(0, 0.3)
     ctx, tgt = toy_views(height=32, width=32, targets=1, seed=0)
     with torch.inference_mode():
-        pts = model.encode(ctx)
+        return model, model.encode(ctx), tgt
+
+
+def test_bfloat16_decoder_stays_close_to_float32_and_returns_float32():
+    model, pts, tgt = _toy_points(trained_looking_decoder=True)
+    with torch.inference_mode():
         full = model.render(pts, tgt).image
         half = model.render(pts, tgt, RenderOptions(decoder_precision="bfloat16")).image
     assert half.dtype == torch.float32 and half.shape == full.shape
@@ -204,16 +207,8 @@ def test_bfloat16_decoder_stays_close_to_float32_and_returns_float32():
 
 
 def test_decoder_border_changes_the_frame_edge_most_and_is_validated():
-    import torch
-
-    from pointweave.model import PointWeave
-    from pointweave.model.synthetic import toy_views
-
-    torch.manual_seed(0)
-    model = PointWeave("cpu").eval()
-    ctx, tgt = toy_views(height=32, width=32, targets=1, seed=0)
+    model, pts, tgt = _toy_points()
     with torch.inference_mode():
-        pts = model.encode(ctx)
         plain = model.render(pts, tgt, RenderOptions(decoder_border=0)).image
         padded = model.render(pts, tgt, RenderOptions(decoder_border=4)).image
     assert padded.shape == plain.shape and torch.isfinite(padded).all()
