@@ -144,10 +144,10 @@ class RenderOptions:
             zeros, so the decoder sees only the point features and cues.
         decoder_precision: ``"float32"`` (default) or ``"bfloat16"``: the decoder's matrix products and
             convolutions in bfloat16 (autocast; normalizations stay float32), about 0.002 of colour
-            RMS from float32. Meant for GPUs and CPUs with native bfloat16; on this project's AMX CPU
-            the decoder alone ran 193 -> 128 ms at 256² in one run and a whole render showed no gain
-            in others, so measure it where it runs: ``pointweave bench --decoder-precisions float32
-            bfloat16``.
+            RMS from float32. Meant for GPUs and CPUs with native bfloat16. On this project's AMX CPU
+            (``pointweave bench --decoder-precisions float32 bfloat16``, 1 thread) it pays only for a
+            wide decoder: the ``paper`` preset renders 256², K = 20 about 14 % faster (1396 -> 1210
+            ms), the narrow ``cpu`` one as fast or slower (505 -> 553 ms).
         decoder_border: pixels of edge-replicated decoder input added round the frame and cropped off
             again (0: none), so the decoder's zero padding does not draw a coloured line along the
             frame's edge. Shipped weights, 256², ``pointweave eval``'s 10 triplets: fox 26.46 -> 26.52
