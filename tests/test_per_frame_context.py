@@ -86,6 +86,7 @@ def test_transitions_are_continuous_and_union_renders_the_swap_once(transition):
     capture = ring(16)
     path = ring(400, radius=4.0, arc=2 * np.pi * 0.999)
     plan = plan_context(path, capture, 3, margin_spacings=1.0, transition=transition)
+    assert plan.transition == transition
     keys = sorted(plan.orders, key=sorted)
     weights = np.array([[dict(f.parts).get(k, 0.0) for k in keys] for f in plan.frames])
     assert np.abs(np.diff(weights, axis=0)).max() < 0.1  # nothing appears or leaves at once
@@ -190,6 +191,7 @@ def test_png_frames_run(png_run):
         assert output_paths(out / "frames", "images")[side].is_file()
     ctx = summary["context"]
     assert ctx["mode"] == "per-frame" and ctx["views_per_set"] == 2
+    assert ctx["transition"] in ("union", "crossfade")  # auto resolved to one of them, and said
     assert ctx["sets_encoded"] == ctx["distinct_sets"] >= 2  # each set once
     parts = sum(len(c["context"]) for c in json.loads((out / "frames_cameras.json").read_text())["cameras"])
     assert ctx["sets_encoded"] + ctx["cache_hits"] == parts  # every other use was a cache hit

@@ -97,12 +97,14 @@ class ContextPlan:
     Attributes:
         frames: one :class:`FrameContext` per frame.
         orders: for every set key, its views in render order (fixed when the set is first met).
-        num_views: views per set.
+        num_views: views per set (a union transition also renders sets of ``num_views + 1``).
+        transition: how frames round a switch are made, ``"union"`` or ``"crossfade"``.
     """
 
     frames: list[FrameContext]
     orders: dict[frozenset, list[int]] = field(default_factory=dict)
     num_views: int = 2
+    transition: str = "crossfade"
 
     @property
     def distinct_sets(self) -> int:
@@ -160,7 +162,7 @@ def plan_context(path_w2c, capture_w2c, num_views: int, depth: float | None = No
     between = view_costs(cap, cap, depth) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
     step = float(np.median(between.min(axis=1))) if n > 1 else geom.spacing / max(depth, 1e-12)
     margin = margin_spacings * step
-    plan = ContextPlan([], {}, num_views)
+    plan = ContextPlan([], {}, num_views, transition)
     extent = float(np.ptp(geom.centres, axis=0).max()) if n > 1 else 0.0
     # twice the normalization's own floor, so a chosen set never trips DegenerateCamerasError
     min_gap = max(DUPLICATE_SPACINGS * geom.spacing, 2 * MIN_RELATIVE_BASELINE * extent)

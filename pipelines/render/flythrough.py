@@ -143,6 +143,7 @@ def flythrough_summary(source, enc: Encoded, route: Route, run: FrameRun, cfg: F
         "input": str(source), "scene": str(Path(scene.root)), "scene_source": enc.how, "views_in_scene": len(scene),
         "context": {"mode": "fixed" if cfg.fixed_context else "per-frame", "views_per_set": plan.num_views,
                     "distinct_sets": plan.distinct_sets, "blended_frames": plan.blended_frames,
+                    "transition": plan.transition,
                     "switches": len(plan.switches()), **renderer.cache.stats()},
         "context_views": enc.context, "context_names": [scene.views[i].name for i in enc.context],
         "encode_size": list(enc.encode_size), "video_size": list(path.size), "frames": path.frames,

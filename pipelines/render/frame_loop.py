@@ -83,7 +83,8 @@ def probe_estimate(renderer: ContextRenderer, plan: ContextPlan, w2c: Tensor, K:
     info = {"probe_s": probe_s, "render_s_per_set_frame": render_part, "encode_s_per_set": per_encode,
             "estimate_s": estimate}
     say(progress, f"{w2c.shape[0]} frames at {out_size[1]}x{out_size[0]} from {plan.distinct_sets} context "
-        f"set(s) of {plan.num_views} views ({plan.blended_frames} cross-faded frames): about {estimate:.0f} s "
+        f"set(s) of {plan.num_views} views ({plan.blended_frames} {plan.transition} frames round a switch): about "
+        f"{estimate:.0f} s "
         f"(probe: {1000 * render_part:.0f} ms per render, {per_encode:.2f} s per encode)")
     return first, info
 

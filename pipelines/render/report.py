@@ -43,7 +43,8 @@ def print_summary(summary: dict, stream=sys.stderr) -> None:
     ctx = summary.get("context")
     if ctx:
         print(f"context: {ctx['mode']}, {ctx['views_per_set']} views per set, {ctx['sets_encoded']} sets encoded, "
-              f"{ctx['cache_hits']} cache hits, {ctx['blended_frames']} cross-faded frames", file=stream)
+              f"{ctx['cache_hits']} cache hits, {ctx['blended_frames']} {ctx.get('transition', 'crossfade')} frames "
+              "round a switch", file=stream)
     support = summary.get("support")
     if support:
         print(f"support: p95 {support['p95_distance_spacings']:.2f} capture spacings from the nearest photo, "
