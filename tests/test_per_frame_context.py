@@ -294,3 +294,12 @@ def test_no_popping_at_context_switches_on_a_real_ring(tmp_path):
     assert summary["context"]["switches"] >= 8 and summary["context"]["blended_frames"] > 0
     assert summary["support"]["supported"]
     assert steps["max_at_switch"] <= steps["max_elsewhere"], steps
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_context_above_the_scenes_views_is_one_line_naming_the_fix(scene_dir, tmp_path, fixed):
+    with pytest.raises(FlythroughError) as err:
+        run_flythrough(scene_dir, tmp_path / "v.mp4", _cfg(context=7, fixed_context=fixed))
+    text = str(err.value)
+    assert "\n" not in text and "6 views" in text and "--context 7" in text and "lower --context" in text
+    assert not (tmp_path / "v.mp4").exists()

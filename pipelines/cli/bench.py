@@ -88,7 +88,7 @@ def _pick(result: dict, budget_ms: float) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from pipelines.cli.model_args import cli_warnings
-    from pipelines.cli.scenes import scene_for
+    from pipelines.cli.scenes import check_triplet_views, scene_for
     from pipelines.evaluation.bench import (
         QUICK,
         BenchConfig,
@@ -125,12 +125,8 @@ def run(args: argparse.Namespace) -> int:
                   checkpoint=args.checkpoint, seed=args.seed, progress=not args.quiet)
     cfg.check()
     scenes = [(Path(p).name, scene_for(Path(p), out.parent / ".pointweave_scenes")) for p in args.inputs]
-    from pipelines.cli.scenes import INGEST_MORE, too_few_views
-
-    for raw, (_, scene) in zip(args.inputs, scenes, strict=True):  # a triplet needs views i, i + gap between
-        if len(scene) < args.gap + 1:
-            raise too_few_views(raw, len(scene), args.gap + 1, f"bench --gap {args.gap} (context views {args.gap} "
-                                "apart and the targets between)", f"lower --gap (2 needs 3 views) {INGEST_MORE}")
+    for raw, (_, scene) in zip(args.inputs, scenes, strict=True):
+        check_triplet_views(raw, scene, args.gap, "bench")
     with cli_warnings("bench"):
         result = run_bench(scenes, cfg)
     with atomic_dir(out, overwrite=args.overwrite) as tmp:

@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from pipelines.cli.scenes import INGEST_MORE, scene_for, too_few_views
+    from pipelines.cli.scenes import check_triplet_views, scene_for
     from pipelines.evaluation.evaluate import (
         EvalConfig,
         evaluate_scene,
@@ -70,10 +70,7 @@ def run(args: argparse.Namespace) -> int:
         if args.index:
             index = load_index(args.index, scene)
         else:
-            if len(scene) < args.gap + 1:
-                raise too_few_views(path, len(scene), args.gap + 1, f"eval --gap {args.gap} (context views "
-                                    f"{args.gap} apart and the targets between)",
-                                    f"lower --gap (2 needs 3 views) {INGEST_MORE}")
+            check_triplet_views(path, scene, args.gap, "eval")
             index = (photo_set_index(scene, gap=args.gap, step=args.step, max_entries=args.max_entries)
                      if args.step else spread_index(scene, args.gap, args.max_entries))
         jobs.append((path, scene, index))

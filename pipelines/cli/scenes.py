@@ -36,6 +36,14 @@ def too_few_views(folder, have: int, need: int, job: str, fix: str, what: str = 
 INGEST_MORE = "or ingest more photos of it (pointweave ingest)"
 
 
+def check_triplet_views(folder, scene, gap: int, command: str) -> None:
+    """Raise :func:`too_few_views` when ``scene`` has no neighbour triplet at ``--gap`` (context views ``gap``
+    apart and the targets between need ``gap + 1`` views): ``eval`` and ``bench``."""
+    if len(scene) < gap + 1:
+        raise too_few_views(folder, len(scene), gap + 1, f"{command} --gap {gap} (context views {gap} apart and "
+                            "the targets between)", f"lower --gap (2 needs 3 views) {INGEST_MORE}")
+
+
 def views_before_ingest(path: Path) -> tuple[int, str] | None:
     """Views ``path`` can give at most, known without an ingest, and what they are: a Scene
     folder's views, a photo folder's photos (SfM registers at most those); None for videos and

@@ -116,6 +116,12 @@ class FlythroughConfig:
     on_frame: Any = None                # on_frame(done, total) as each frame is rendered (the viewer's progress)
 
 
+def context_too_large(scene, views: int) -> FlythroughError:
+    """The one line for ``--context`` above the views an ingested Scene has."""
+    return FlythroughError(f"{scene.root}: {len(scene)} views, but --context {views} needs at least {views}; "
+                           "lower --context (2 is the least), or add photos and ingest again")
+
+
 def check_options(cfg: FlythroughConfig) -> None:
     """One-line errors for options that cannot work, before any slow stage."""
     if cfg.context is not None and not 2 <= cfg.context <= 8:

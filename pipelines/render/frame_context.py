@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipelines.render.config import PER_FRAME_CONTEXT, FlythroughConfig, FlythroughError
+from pipelines.render.config import PER_FRAME_CONTEXT, FlythroughConfig, context_too_large
 from pipelines.render.context_choice import ContextPlan, fixed_plan, plan_context, scene_depth
 from pipelines.render.trajectories import classify_layout
 from pointweave.scene import Scene
@@ -34,8 +34,7 @@ def context_plan(enc, w2c: Tensor, key_w2c: Tensor, cfg: FlythroughConfig) -> Co
         return fixed_plan(enc.context, w2c.shape[0])
     V = cfg.context or min(PER_FRAME_CONTEXT, len(enc.scene))
     if V > len(enc.scene):
-        raise FlythroughError(f"{enc.scene.root}: {len(enc.scene)} views, but --context {V} needs at least {V}; "
-                              f"lower --context (2 is the least), or add photos and ingest again")
+        raise context_too_large(enc.scene, V)
     scale = enc.similarity.scale
     near = np.array([np.nan if v.near is None else v.near / scale for v in enc.scene.views])
     far = np.array([np.nan if v.far is None else v.far / scale for v in enc.scene.views])

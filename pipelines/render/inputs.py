@@ -13,7 +13,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipelines.render.config import ENCODE_LONG_SIDE, SIZE_MULTIPLE, FlythroughConfig, FlythroughError, check_options
+from pipelines.render.config import (
+    ENCODE_LONG_SIDE,
+    SIZE_MULTIPLE,
+    FlythroughConfig,
+    FlythroughError,
+    check_options,
+    context_too_large,
+)
 from pipelines.render.frame_context import default_context_count
 from pipelines.render.report import say
 from pointweave.errors import PointWeaveError
@@ -177,8 +184,7 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     t0 = time.perf_counter()
     V = cfg.context or default_context_count(scene)
     if V > len(scene):
-        raise FlythroughError(f"{scene.root}: {len(scene)} views, but --context {V} needs at least {V}; "
-                              f"lower --context (2 is the least), or add photos and ingest again")
+        raise context_too_large(scene, V)
     context = select_context(scene, V)
     first = scene.views[context[0]]
     enc_size = encode_size_for(cfg, (first.height, first.width))

@@ -196,21 +196,14 @@ class RayFeatures:
         return cls(z=res.z, depth=res.depth, mass=res.mass, entropy=res.entropy, gap=res.gap, perp=res.perp,
                    count=res.count, slots=slots, context=context)
 
-    @classmethod
-    def join(cls, parts: list[RayFeatures]) -> RayFeatures:
-        """Chunks in pixel order -> the whole frame (``slots`` along its only axis, the rest along axis 1)."""
-        kw = {f.name: torch.cat([getattr(p, f.name) for p in parts], 1) for f in fields(cls)
-              if f.name not in ("slots", "context")}
-        slots = None if parts[0].slots is None else torch.cat([p.slots for p in parts])
-        return cls(**kw, slots=slots)  # W is joined by the caller, from retrieve()
-
 
 class FrameRays:
     """A frame's :class:`RayFeatures` and W written chunk by chunk into whole-frame tensors.
 
-    Joining a list of chunks holds every field twice at the end (the chunks and their concatenation):
-    at 1920×1080 that transient was z 265 MB + W 83 MB on top of the decoder's own buffers. Here each
-    chunk is copied into its slice as it comes and then dropped (the same values, bit for bit).
+    Joining a list of chunks at the end (as the render did) holds every field twice (the chunks and their
+    concatenation): at 1920×1080 that transient was z 265 MB + W 83 MB on top of the decoder's own
+    buffers. Here each chunk is copied into its slice as it comes and then dropped (the same values, bit
+    for bit). ``slots`` (adaptive K) runs along the pixels only and is concatenated.
     """
 
     def __init__(self, n: int):
@@ -370,12 +363,13 @@ def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor, precision
     ``TILED_DECODE_PIXELS`` (the same function to 1e-5; the module forward stays the training path)."""
     H, W = z.shape[-2:]
     fast = not torch.is_grad_enabled() and z.device.type == "cpu" and kernels.enabled()
-    if fast and H * W > TILED_DECODE_PIXELS:
+    tiled = fast and H * W > TILED_DECODE_PIXELS
+    if tiled:
         border = 0  # the tiles bound memory; a padded copy of the inputs would not
     if border:
         z, cues, wmap = (F.pad(t, (border,) * 4, mode="replicate") for t in (z, cues, wmap))
     with torch.autocast(z.device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16"):
-        if fast and H * W > TILED_DECODE_PIXELS:
+        if tiled:
             rgb = decode_tiled(decoder, z, wmap, cues=cues)
         elif fast:
             rgb = decode_fast(decoder, torch.cat([z, cues], dim=1), wmap)
