@@ -132,13 +132,10 @@ class Detection:
 
 def _probe(name: str, folder: Path, images: str | None = None) -> Evidence | None:
     import importlib
-    import inspect
 
     module = importlib.import_module(f"ingest.formats.{ {'colmap': 'colmap_model'}.get(name, name) }")
-    # --images SUBDIR: the importers that read an image folder of the user's choosing probe that one
-    takes_images = images is not None and "images" in inspect.signature(module.probe).parameters
-    try:
-        return module.probe(folder, images=images) if takes_images else module.probe(folder)
+    try:  # every probe takes --images SUBDIR; those whose images the user may place (COLMAP, LLFF, DTU) use it
+        return module.probe(folder, images=images)
     except IngestError as err:
         return Evidence(name, problem=str(err).splitlines()[0])
     except (OSError, MemoryError) as err:

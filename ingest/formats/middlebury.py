@@ -77,8 +77,10 @@ def read_par(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     return out
 
 
-def probe(folder: Path) -> Evidence | None:
-    """The evidence for Middlebury in ``folder``: one parseable ``*_par.txt`` whose images exist."""
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
+    """The evidence for Middlebury in ``folder``: one parseable ``*_par.txt`` whose images exist.
+    ``images`` (``--images``) is not used: the dataset's own files name their images.
+    """
     if not any(folder.glob("*_par.txt")):
         return None
     par = find_par(folder)

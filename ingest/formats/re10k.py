@@ -59,9 +59,11 @@ def looks_like_torch_file(path: Path) -> bool:
         return False
 
 
-def probe(folder: Path) -> Evidence | None:
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
     """The evidence for RealEstate10K in ``folder``: ``.torch`` chunks that are torch files (and,
-    with an ``index.json``, the scenes it lists whose chunk is one). The chunks are not unpickled."""
+    with an ``index.json``, the scenes it lists whose chunk is one). The chunks are not unpickled.
+    ``images`` (``--images``) is not used: the dataset's own files name their images.
+    """
     chunks = sorted(folder.glob("*.torch"))
     if not chunks:
         return None

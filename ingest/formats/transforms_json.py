@@ -116,8 +116,10 @@ def read_frames(path: Path) -> tuple[dict, list[dict]]:
     return meta, frames
 
 
-def probe(folder: Path) -> Evidence | None:
-    """The evidence for transforms.json in ``folder`` (None when there is no such file)."""
+def probe(folder: Path, images: str | None = None) -> Evidence | None:
+    """The evidence for transforms.json in ``folder`` (None when there is no such file).
+    ``images`` (``--images``) is not used: the dataset's own files name their images.
+    """
     names = ("transforms.json", "transforms_train.json", "transforms_val.json", "transforms_test.json")
     if not any((folder / n).is_file() for n in names):
         return None
