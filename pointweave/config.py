@@ -86,6 +86,10 @@ class DecoderConfig:
     middle_blocks: int = 2
     dec_blocks: tuple[int, ...] = (1, 1, 1)
     occlusion_clip: float = 5.0  # |log-depth difference| is clamped to this
+    # Retrieval validity as a ramp over this fraction of the context image's shorter side, fading colour,
+    # validity and occlusion to zero at the image border (0: the paper's hard inside/outside step, which
+    # the decoder draws as a seam where a context view's footprint ends; issue #17).
+    validity_ramp: float = 0.0
 
 
 @dataclass(frozen=True)

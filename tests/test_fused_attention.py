@@ -46,7 +46,7 @@ def _inputs(pts, cam, K: int, drop: float = 0.0):
     return o, d, ex, ey, idx[None], mask[None]
 
 
-def _compare(model, pts, rays, table_k: int | None = None):
+def _compare(model, pts, rays, table_k: int | None = None, ramp: float = 0.0):
     from pointweave.model.stages import point_table
 
     o, d, ex, ey, idx, valid = rays
@@ -54,7 +54,8 @@ def _compare(model, pts, rays, table_k: int | None = None):
     table = point_table(pts, table_k or K)
     log_depths = torch.log(pts.depths.float().clamp_min(1e-12)).unsqueeze(2)
     views = retrieval_views(pts.num_views, 2)
-    retrieval = dict(images=pts.images, cameras=pts.cameras, log_depths=log_depths, views=views, clip=5.0)
+    retrieval = dict(images=pts.images, cameras=pts.cameras, log_depths=log_depths, views=views, clip=5.0,
+                     ramp=ramp)
     with torch.no_grad():
         ref = model.attention(o, d, ex, ey, idx, valid, pts.positions, pts.dirs, table)
         got, w = fused.fused_attention(model.attention, o, d, ex, ey, idx, valid, pts.positions, pts.dirs, table,
@@ -65,8 +66,9 @@ def _compare(model, pts, rays, table_k: int | None = None):
         # W at the fused x_i equals the reference retrieval at that x_i (a 1e-7 change in d̂ moves x_i, and
         # colours at an image edge move with it: W is compared at the same point)
         x = o + got.depth.unsqueeze(-1) * d
-        assert torch.allclose(w, retrieve_context(x, pts.images, pts.cameras, log_depths, views, clip=5.0), atol=1e-5)
-    return ref, got
+        expected = retrieve_context(x, pts.images, pts.cameras, log_depths, views, clip=5.0, ramp=ramp)
+        assert torch.allclose(w, expected, atol=1e-5)
+    return ref, got, w
 
 
 @pytest.mark.parametrize("K", [1, 2, 5, 20, 64])
@@ -75,11 +77,20 @@ def test_fused_equals_reference(scene, K):
     _compare(model, pts, _inputs(pts, tgt[:, 0], K))
 
 
+@pytest.mark.parametrize("ramp", [0.05, 0.25, 1.0])
+def test_fused_validity_ramp_equals_reference(scene, ramp):
+    """With a validity ramp the kernel's W is the reference's, and soft values really occur."""
+    model, pts, tgt = scene
+    _, _, w = _compare(model, pts, _inputs(pts, tgt[:, 0], 8), ramp=ramp)
+    valid = w[..., 3::5]
+    assert ((valid > 0) & (valid < 1)).any()
+
+
 def test_masked_slots_and_rays_without_candidates(scene):
     model, pts, tgt = scene
     o, d, ex, ey, idx, valid = _inputs(pts, tgt[:, 0], 8, drop=0.5)
     valid[:, :40] = False  # rays with no valid candidate at all: background only
-    ref, got = _compare(model, pts, (o, d, ex, ey, idx, valid))
+    ref, got, _ = _compare(model, pts, (o, d, ex, ey, idx, valid))
     assert torch.allclose(got.alpha_bg[:, :40], torch.ones(1, 40))
     assert got.perp[:, :40].eq(0).all() and got.depth[:, :40].eq(0).all()
 

@@ -42,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perceptual-weight", type=number_in(float, 0, 1000), default=d.perceptual_weight)
     parser.add_argument("--depth-weight", type=number_in(float, 0, 1000), default=d.depth_weight,
                         help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
+    parser.add_argument("--gradient-weight", type=number_in(float, 0, 1000), default=d.gradient_weight,
+                        help="L1 between Sobel gradients of render and photo, a sharpness term (default: off)")
+    parser.add_argument("--validity-ramp", type=number_in(float, 0, 0.5), default=None, metavar="FRACTION",
+                        help="train a model whose retrieval validity ramps over this fraction of a context "
+                             "image's shorter side (default: the preset's, 0 = the paper's hard mask)")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
     parser.add_argument("--exposure-sigma", type=number_in(float, 0, 5), default=None,
                         help="procedural data: log-gain std of the exposure drift between views (default: the "
@@ -117,7 +122,7 @@ def make_loss(cfg):
     from pipelines.training.losses import LossConfig, NVSLoss
 
     nvs = NVSLoss(LossConfig(perceptual_weight=cfg.perceptual_weight, context_depth_weight=cfg.depth_weight,
-                             vgg16_weights=cfg.vgg16_weights))
+                             gradient_weight=cfg.gradient_weight, vgg16_weights=cfg.vgg16_weights))
 
     def loss_fn(out, batch):
         points, render = out
@@ -180,12 +185,15 @@ def run(args: argparse.Namespace) -> int:
         image_size=tuple(args.size), num_context=args.context, num_targets=args.targets,
         lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, warmup_steps=args.warmup,
         grad_clip=args.grad_clip, bf16=args.bf16, perceptual_weight=args.perceptual_weight,
-        depth_weight=args.depth_weight, seed=args.seed, num_workers=args.workers,
+        depth_weight=args.depth_weight, gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
         checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
         init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     model_cfg = get_preset(cfg.preset)
+    if args.validity_ramp is not None:
+        model_cfg = dataclasses.replace(model_cfg, decoder=dataclasses.replace(model_cfg.decoder,
+                                                                             validity_ramp=args.validity_ramp))
     model = PointWeave(model_cfg)
     dataset = _dataset(args, cfg.image_size)
     rank = dist.get_rank() if dist.is_initialized() else 0

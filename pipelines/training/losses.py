@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from pipelines.evaluation.metrics import LPIPSVGG, find_lpips_heads, find_vgg16_weights
 from pointweave.errors import CheckpointError
 
-__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "PERCEPTUAL_KINDS"]
+__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "gradient_l1", "PERCEPTUAL_KINDS"]
 
 log = logging.getLogger(__name__)
 PERCEPTUAL_KINDS = ("lpips_vgg", "vgg_uniform", "ssim")
@@ -46,6 +46,7 @@ class LossConfig:
     perceptual_weight: float = 0.05
     depth_weight: float = 0.0           # L1 on inverse depth vs GT (procedural data has GT)
     context_depth_weight: float = 0.0   # the same on the context views' predicted depth
+    gradient_weight: float = 0.0        # L1 between Sobel gradients of render and photo (a sharpness term)
     vgg16_weights: str | None = None    # torchvision's vgg16-397923af.pth; default: torch hub cache
     lpips_heads: str | None = None      # lpips' weights/v0.1/vgg.pth; default: installed lpips
     ssim_window: int = 11
@@ -105,6 +106,17 @@ def inverse_depth_l1(pred_depth: Tensor, gt_depth: Tensor, eps: float = 1e-6) ->
     return (inv_pred - inv_gt).abs().mean()
 
 
+def gradient_l1(pred: Tensor, gt: Tensor) -> Tensor:
+    """Mean |∇pred − ∇gt| of normalized Sobel gradients, ``(N, 3, H, W)`` each.
+
+    L1 on pixels is satisfied by a blurred mean where the target's detail is uncertain; matching the
+    gradients too penalises the missing edges directly, with no pretrained network.
+    """
+    grad_pred = kornia.filters.spatial_gradient(pred, mode="sobel", normalized=True)
+    grad_gt = kornia.filters.spatial_gradient(gt, mode="sobel", normalized=True)
+    return (grad_pred - grad_gt).abs().mean()
+
+
 class NVSLoss(nn.Module):
     """The trainer's ``loss_fn(render_output, batch) -> (loss, parts)`` (eq. 4 + optional depth).
 
@@ -132,6 +144,10 @@ class NVSLoss(nn.Module):
             perc = self.perceptual(pred.flatten(0, 1).clamp(0, 1), gt.flatten(0, 1))
             loss = loss + self.cfg.perceptual_weight * perc
             parts[f"perceptual_{self.perceptual.kind}"] = float(perc.detach())
+        if self.cfg.gradient_weight > 0:
+            grad = gradient_l1(pred.flatten(0, 1), gt.flatten(0, 1))
+            loss = loss + self.cfg.gradient_weight * grad
+            parts["gradient_l1"] = float(grad.detach())
         if self.cfg.depth_weight > 0 and getattr(batch, "target_depth", None) is not None:
             depth = inverse_depth_l1(out.depth, batch.target_depth)
             loss = loss + self.cfg.depth_weight * depth

@@ -117,17 +117,18 @@ def fused_attention(attention: RayPointAttention, origins: Tensor, dirs: Tensor,
         views = torch.tensor(retrieval["views"], dtype=torch.int64)
         wmap = torch.empty(B, n, 5 * len(views))
         clip = float(retrieval["clip"])
+        ramp_px = float(retrieval.get("ramp", 0.0)) * min(H, W)
     else:
         images = logd = camK = camW = torch.zeros(1)
         views = torch.zeros(1, dtype=torch.int64)
-        V, H, W, clip = 1, 1, 1, 0.0
+        V, H, W, clip, ramp_px = 1, 1, 1, 0.0, 0.0
         wmap = torch.zeros(1)
     ints = torch.tensor([B, n, K, C, R, M, Mt, attention.pe_len.num_freqs, attention.pe_off.num_freqs,
                          attention.pe_dir.num_freqs, len(views) if retrieval is not None else 0, H, W,
                          int(retrieval is not None), V], dtype=torch.int64)
     fl = torch.tensor([_first_freq(attention.pe_len), _first_freq(attention.pe_off), _first_freq(attention.pe_dir),
                        float(attention.f_theta.bias.detach()[0]), float(attention.bg_score.detach()),
-                       attention.cfg.weight_eps, clip, 1e-6], dtype=torch.float32)
+                       attention.cfg.weight_eps, clip, 1e-6, ramp_px], dtype=torch.float32)
     ptrs = [t.data_ptr() for t in (ints, fl, o, d, ex_, ey_, idx_, valid_, pos, nrm, table, wf, Wu, bu, bgv, images,
                                    logd, camK, camW, views, z, cues, alpha, alpha_bg, count, wmap)]
 

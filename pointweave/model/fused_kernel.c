@@ -99,7 +99,8 @@ static inline float unnormalize_clip(float g, int size) {
 }
 
 /* Geometry of one pass. ints: [B, n_per_b, K, C, R, M, Mt, L_len, L_off, L_dir, Vc, Hc, Wc, retrieval]
- * floats: [w0_len, w0_off, w0_dir, f_bias, bg_score, weight_eps, clip, depth_eps_retrieval] */
+ * floats: [w0_len, w0_off, w0_dir, f_bias, bg_score, weight_eps, clip, depth_eps_retrieval, ramp_px]
+ * (ramp_px: the validity ramp's width in pixels, 0 for the hard mask) */
 void fused_attend(int64_t r0, int64_t r1, const int64_t *ints, const float *fl,
                   const float *o, const float *d, const float *ex, const float *ey,
                   const int64_t *idx, const uint8_t *valid, const float *pos, const float *nrm,
@@ -113,7 +114,7 @@ void fused_attend(int64_t r0, int64_t r1, const int64_t *ints, const float *fl,
     const int Hc = (int)ints[11], Wc = (int)ints[12], do_retrieval = (int)ints[13];
     const int64_t Vtot = ints[14];
     const float w0l = fl[0], w0o = fl[1], w0d = fl[2], fbias = fl[3], s_bg = fl[4], weps = fl[5], clip = fl[6];
-    const float reps = fl[7];
+    const float reps = fl[7], ramp_px = fl[8];
     const int dim_g = 3 * (1 + 2 * Ll), dim_d = 3 * (1 + 2 * Ld), dim_o = 3 * (1 + 2 * Lo);
     const int ldu = dim_d + dim_o + 1 + 2 * Ld; /* u_theta weight row length */
 
@@ -260,11 +261,16 @@ void fused_attend(int64_t r0, int64_t r1, const int64_t *ints, const float *fl,
                 const float *img = images + bv * 3 * plane;
                 float *wv = wo + 5 * vi;
                 if (inside) {
-                    for (int ch = 0; ch < 3; ++ch) wv[ch] = bilinear(img + ch * plane, Hc, Wc, ix, iy);
+                    float m = 1.0f;
+                    if (ramp_px > 0) {
+                        const float edge = fminf(fminf(u, (float)Wc - u), fminf(vv, (float)Hc - vv));
+                        m = fminf(fmaxf(edge / ramp_px, 0.0f), 1.0f);
+                    }
+                    for (int ch = 0; ch < 3; ++ch) wv[ch] = bilinear(img + ch * plane, Hc, Wc, ix, iy) * m;
                     const float ld = bilinear(logdepth + bv * plane, Hc, Wc, ix, iy);
                     float occ = logf(zs < reps ? reps : zs) - ld;
                     occ = occ < -clip ? -clip : (occ > clip ? clip : occ);
-                    wv[3] = 1.0f; wv[4] = occ;
+                    wv[3] = m; wv[4] = occ * m;
                 } else {
                     for (int ch = 0; ch < 5; ++ch) wv[ch] = 0.0f;
                 }

@@ -226,15 +226,16 @@ class PointWeave(nn.Module):
         pix = pixel_grid(H, W, device=points.device, dtype=torch.float32).reshape(-1, 2)
         frame = FrameRays(H * W)
         retrieval = dict(images=points.images, cameras=points.cameras, log_depths=log_depths, views=views,
-                         clip=self.cfg.decoder.occlusion_clip) if plan.retrieval else None
+                         clip=self.cfg.decoder.occlusion_clip,
+                         ramp=self.cfg.decoder.validity_ramp) if plan.retrieval else None
         for s0, s1 in pixel_chunks(H * W, plan.chunk):
             with timer("knn"):
                 near = find_neighbours(target, pix[s0:s1], plan.K)
             with timer("attention"):  # on the CPU the fused kernel does the retrieval here too
                 part = attend(self.attention, points, table, target, near, s0, s1, plan, retrieval=retrieval)
             with timer("retrieval"):
-                wmap = retrieve(points, target, part, s0, s1, log_depths, views,
-                                clip=self.cfg.decoder.occlusion_clip, enabled=plan.retrieval)
+                wmap = retrieve(points, target, part, s0, s1, log_depths, views, clip=self.cfg.decoder.occlusion_clip,
+                                enabled=plan.retrieval, ramp=self.cfg.decoder.validity_ramp)
             frame.put(part, wmap, s0, s1)
             del part, wmap, near
         rays, wmap = frame.result()

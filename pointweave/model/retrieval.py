@@ -4,7 +4,9 @@ For each ray, x_i = o_i + d̂_i d_i is projected into context view c (the first 
 V_c = 2), giving per view
 
 * the colour bilinearly sampled at π_c(x_i) (3 channels),
-* a validity mask: in front of the camera and inside the image (1 channel),
+* a validity mask: in front of the camera and inside the image (1 channel); with ``ramp`` > 0 it
+  rises linearly from 0 at the image border to 1 at ``ramp`` × the shorter side inside, and the
+  colour and occlusion are scaled by it, so W has no step where a view's footprint ends,
 * an occlusion signal: log z_c(x_i) − log D_c(π_c(x_i)), the point's log z-depth in view c
   minus the predicted log depth there (bilinear in log depth), clamped to ±``clip``;
   positive means x_i lies behind the visible surface (1 channel),
@@ -40,6 +42,7 @@ def retrieve_context(
     views: list[int],
     clip: float = 5.0,
     eps: float = 1e-6,
+    ramp: float = 0.0,
 ) -> Tensor:
     """Context colours and visibility at world points.
 
@@ -49,6 +52,7 @@ def retrieve_context(
         cameras: context cameras, batch ``(B, V)``.
         log_depths: ``(B, V, 1, H, W)`` log of the predicted full-resolution context depths.
         views: context view indices to sample (V_c of them).
+        ramp: validity ramp width as a fraction of ``min(H, W)`` (0: the hard 0/1 mask).
     Returns:
         ``(B, n, 5·V_c)``: per view [r, g, b, valid, occlusion].
     """
@@ -81,5 +85,8 @@ def retrieve_context(
                                  align_corners=False)[:, 0, 0]  # (B, n)
             occ = (torch.log(zs.clamp_min(eps)) - logd).clamp(-clip, clip)
             m = inside.float()
+            if ramp > 0:
+                edge = torch.minimum(torch.minimum(u, W - u), torch.minimum(v, H - v))
+                m = m * torch.where(inside, edge / (ramp * min(H, W)), torch.zeros_like(edge)).clamp(0.0, 1.0)
             out += [rgb * m.unsqueeze(-1), m.unsqueeze(-1), (occ * m).unsqueeze(-1)]
     return torch.cat(out, dim=-1)

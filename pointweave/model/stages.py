@@ -285,14 +285,14 @@ def _attend_grouped(attention: RayPointAttention, rays: tuple[Tensor, ...], near
 
 # ---------------------------------------------------------------------------------------------- retrieval
 def retrieve(points: PointSet, target: TargetRays, feats: RayFeatures, s0: int, s1: int, log_depths: Tensor,
-             views: list[int], clip: float, enabled: bool) -> Tensor:
+             views: list[int], clip: float, enabled: bool, ramp: float = 0.0) -> Tensor:
     """W for pixels ``s0:s1``: ``(B, n, 5·V_c)`` colours, validity and occlusion of x_i = o_i + d̂_i d_i in the
     retrieval views (§3.3); all zeros when retrieval is off (``log_depths`` ``(B, V, 1, H, W)``). W that the
     fused kernel already computed with the attention (``feats.context``) is returned as it is."""
     if feats.context is not None:
         return feats.context if enabled else torch.zeros_like(feats.context)
     x = target.origins[:, s0:s1] + feats.depth.unsqueeze(-1) * target.dirs[:, s0:s1]  # x_i = o_i + d̂_i d_i
-    wmap = retrieve_context(x, points.images, points.cameras, log_depths, views, clip=clip)
+    wmap = retrieve_context(x, points.images, points.cameras, log_depths, views, clip=clip, ramp=ramp)
     return wmap if enabled else torch.zeros_like(wmap)
 
 
