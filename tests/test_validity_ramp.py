@@ -118,3 +118,37 @@ def test_the_gradient_term_enters_the_loss_only_when_weighted():
     with_grad, parts_grad = NVSLoss(LossConfig(perceptual_weight=0.0, gradient_weight=2.0))(out, batch)
     assert "gradient_l1" not in parts and parts_grad["gradient_l1"] > 0
     assert torch.isclose(with_grad, base + 2.0 * parts_grad["gradient_l1"], rtol=1e-5)
+
+
+def _ramp_checkpoint(path, ramp: float):
+    from pointweave.checkpoint import save_checkpoint
+
+    cfg = get_preset("cpu")
+    cfg = dataclasses.replace(cfg, decoder=dataclasses.replace(cfg.decoder, validity_ramp=ramp))
+    save_checkpoint(path, PointWeave(cfg).state_dict(), "cpu", cfg.to_dict())
+    return path
+
+
+def test_train_takes_the_ramp_from_the_flag_else_from_the_checkpoint_it_starts_from(tmp_path):
+    from types import SimpleNamespace
+
+    from pipelines.cli.train import _with_validity_ramp
+    from pointweave.errors import PointWeaveError
+
+    preset = get_preset("cpu")
+    init = _ramp_checkpoint(tmp_path / "init.pt", 0.04)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    _ramp_checkpoint(run_dir / "last.pt", 0.02)
+
+    def ramp(flag, resume=False, init_checkpoint=None):
+        args = SimpleNamespace(validity_ramp=flag, resume=resume)
+        cfg = SimpleNamespace(out_dir=str(run_dir), init_checkpoint=init_checkpoint, preset="cpu")
+        return _with_validity_ramp(preset, args, cfg).decoder.validity_ramp
+
+    assert ramp(None) == 0.0 and ramp(0.03) == 0.03  # from scratch: the preset's, or the flag
+    assert ramp(None, init_checkpoint=str(init)) == 0.04  # fine-tuning a ramp model keeps its ramp
+    assert ramp(0.0, init_checkpoint=str(init)) == 0.0  # unless told otherwise
+    assert ramp(None, resume=True) == 0.02 and ramp(0.02, resume=True) == 0.02
+    with pytest.raises(PointWeaveError, match="resume it with that value"):
+        ramp(0.05, resume=True)

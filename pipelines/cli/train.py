@@ -165,6 +165,28 @@ def make_validate(batch_fn, num: int = 4):
     return validate
 
 
+def _with_validity_ramp(model_cfg, args: argparse.Namespace, cfg):
+    """The preset's config with the validity ramp of ``--validity-ramp``, else of the checkpoint the run
+    starts from (``--resume``'s last.pt or ``--init-checkpoint``), so resuming or fine-tuning a ramp model
+    without repeating the flag does not silently train it with the hard mask."""
+    from pointweave.checkpoint import load_checkpoint
+    from pointweave.config import ModelConfig
+    from pointweave.errors import PointWeaveError
+
+    source = Path(cfg.out_dir) / "last.pt" if args.resume else cfg.init_checkpoint
+    ramp = args.validity_ramp
+    if source is not None and Path(source).exists():
+        stored = load_checkpoint(source, expected_preset=cfg.preset).get("model_config")
+        stored_ramp = ModelConfig.from_dict(stored).decoder.validity_ramp if stored else 0.0
+        if args.resume and ramp is not None and ramp != stored_ramp:
+            raise PointWeaveError(f"{source}: this run was trained with --validity-ramp {stored_ramp}; resume it "
+                                  f"with that value (or without the option), not {ramp}")
+        ramp = stored_ramp if ramp is None else ramp
+    if ramp is None:
+        return model_cfg
+    return dataclasses.replace(model_cfg, decoder=dataclasses.replace(model_cfg.decoder, validity_ramp=ramp))
+
+
 def run(args: argparse.Namespace) -> int:
     from pipelines.training.data import LoaderBatchFn, StepSampler, batch_fn_for
     from pipelines.training.train import TrainConfig, Trainer
@@ -190,10 +212,7 @@ def run(args: argparse.Namespace) -> int:
         init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
-    model_cfg = get_preset(cfg.preset)
-    if args.validity_ramp is not None:
-        model_cfg = dataclasses.replace(model_cfg, decoder=dataclasses.replace(model_cfg.decoder,
-                                                                             validity_ramp=args.validity_ramp))
+    model_cfg = _with_validity_ramp(get_preset(cfg.preset), args, cfg)
     model = PointWeave(model_cfg)
     dataset = _dataset(args, cfg.image_size)
     rank = dist.get_rank() if dist.is_initialized() else 0
