@@ -44,6 +44,7 @@ __all__ = [
 POINT_BUDGETS: dict[str, PointBudget] = {
     "paper": PointBudget(mode="off"),
     "cpu": PointBudget(mode="off", grid_step=2, detail_color=0.1),  # = budget.BUDGET_SETTINGS["adaptive"]
+    "cpu-deep": PointBudget(mode="off", grid_step=2, detail_color=0.1),
 }
 
 #: The paper's model: C = 32, R = 8, K = 20, stride 4, DepthSplat-small-sized backbone
@@ -75,7 +76,16 @@ CPU = ModelConfig(
     decoder=DecoderConfig(width=32, enc_blocks=(1, 1), middle_blocks=2, dec_blocks=(1, 1)),
 )
 
-PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU}
+#: ``cpu`` with a decoder twice as deep (2 blocks per level, 4 in the middle): the capacity study of
+#: issue #17. Its extra NAFNet blocks start as identities (β = γ = 0), so
+#: ``scripts/grow_decoder.py`` turns ``cpu`` weights into ``cpu-deep`` weights that render exactly the same,
+#: and fine-tuning both for the same wall-clock time compares capacity, not initialisation.
+CPU_DEEP = ModelConfig(
+    name="cpu-deep",
+    backbone=CPU.backbone,
+    decoder=DecoderConfig(width=32, enc_blocks=(2, 2), middle_blocks=4, dec_blocks=(2, 2)),
+)
+PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU, "cpu-deep": CPU_DEEP}
 
 
 def preset_names() -> list[str]:
