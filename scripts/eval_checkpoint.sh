@@ -1,0 +1,23 @@
+#!/bin/bash
+# Every real-data and procedural figure of issue #17's ablation table for one checkpoint, one thread:
+#   held-out real captures (scripts/eval_real_split.py, 256², 8 gap-2 triplets each), the footprint-seam band
+#   (scripts/seam_metric.py, 320x240), the shared sets (`pointweave eval`, 256², 10 triplets; Sacré-Cœur as
+#   the cached 8-triplet Scene), 50 held-out procedural scenes (128², one exposure per capture).
+# usage: scripts/eval_checkpoint.sh CHECKPOINT NAME [OUT_ROOT]   -> OUT_ROOT/NAME/{real,seam,shared,proc.json}
+# then: .venv/bin/python scripts/ablation_table.py OUT_ROOT/NAME ...
+set -u
+CK=$1; NAME=$2; ROOT=${3:-out/ablation}; O=$ROOT/$NAME
+mkdir -p "$O"
+export OMP_NUM_THREADS=1
+PY=.venv/bin/python
+D=${POINTWEAVE_DATA:-../shared/data}
+SACRE=${SACRE_SCENE:-/work/cache/sets/sacre}
+$PY scripts/eval_real_split.py --checkpoint "$CK" --curve-label "$NAME" --no-shipped --no-nearest --sizes 256 \
+    -o "$O/real" > "$O/real.log" 2>&1 || echo "real split failed: $O/real.log"
+$PY scripts/seam_metric.py --models "$NAME=$CK" -o "$O/seam" > "$O/seam.log" 2>&1 || echo "seam failed: $O/seam.log"
+$PY -m pipelines.cli eval "$D/middlebury_templeRing" "$D/middlebury_templeSparseRing" "$D/fox" "$D/llff_fern" "$SACRE" \
+    -o "$O/shared" --size 256x256 --max-entries 10 --methods model --overwrite --checkpoint "$CK" \
+    > "$O/shared.log" 2>&1 || echo "shared sets failed: $O/shared.log"
+$PY scripts/eval_procedural.py --checkpoint "$CK" --size 128x128 --num 50 --photometric consistent \
+    --json "$O/proc.json" > "$O/proc.log" 2>&1 || echo "procedural failed: $O/proc.log"
+echo "$CK" > "$O/DONE"
