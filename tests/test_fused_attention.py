@@ -144,3 +144,20 @@ def test_no_compiler_is_one_warning_for_every_kernel(monkeypatch, tmp_path):
         assert kernels.load("a", "int f(void) { return 1; }", {}) is None
         assert kernels.load("b", "int g(void) { return 2; }", {}) is None
     assert len(record) == 1
+
+
+def test_the_point_major_cache_never_serves_another_tables_copy():
+    """A freed table's address is reused by the next one of the same shape: the copy must still be the new one's."""
+    for mode in (torch.inference_mode, torch.no_grad):
+        with mode():
+            fused._table_cache = None
+            addresses = set()
+            for seed in range(12):
+                table = torch.rand(9, 700, 32, generator=torch.Generator().manual_seed(seed))
+                addresses.add(table.data_ptr())
+                got = fused._point_major(table)
+                assert torch.equal(got, table.transpose(0, 1).contiguous()), (mode.__name__, seed)
+                assert fused._point_major(table) is got  # the same table is served from the cache
+                del table, got
+    # the loop above only tests the bug when an address came round again
+    assert len(addresses) < 12

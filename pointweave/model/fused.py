@@ -18,6 +18,7 @@ Per frame (``scripts/bench_speed.py``): attention + retrieval 531 ms (b964403) -
 from __future__ import annotations
 
 import ctypes
+import weakref
 from pathlib import Path
 
 import torch
@@ -71,12 +72,22 @@ _table_cache: tuple | None = None
 def _point_major(table: Tensor) -> Tensor:
     """``(R+1, Mt, C)`` -> ``(Mt, R+1, C)`` contiguous, so a candidate's [b_j; A_jᵀ] is one run of memory
     (the gathers from the (R+1)-strided layout were 35 % of the kernel's time, perf). Cached for the
-    render's chunks: the table is built once per frame and not changed."""
+    render's chunks: the table is built once per frame and not changed.
+
+    The cache is keyed by the table object itself (a weak reference: the cache keeps no table alive), never
+    by its address: a new frame's table of the same shape often lands where the last one was freed, and an
+    address key then served the previous point set's table (an eval's desk_corner triplet lost 0.67 dB
+    depending on which triplet ran before it)."""
     global _table_cache
-    key = (table.data_ptr(), tuple(table.shape), None if table.is_inference() else table._version)
-    if _table_cache is None or _table_cache[0] != key:
-        _table_cache = (key, table.detach().float().transpose(0, 1).contiguous())
-    return _table_cache[1]
+    version = None if table.is_inference() else table._version
+    if _table_cache is not None:
+        ref, cached_version, major = _table_cache
+        if ref() is table and cached_version == version:
+            return major
+    _table_cache = None  # free the old copy before making the new one (1080p peak memory)
+    major = table.detach().float().transpose(0, 1).contiguous()
+    _table_cache = (weakref.ref(table), version, major)
+    return major
 
 
 def _c(t: Tensor, dtype=torch.float32) -> Tensor:
