@@ -17,14 +17,11 @@ from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from pointweave.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from pointweave.config import ModelConfig  # noqa: E402
-from pointweave.errors import PointWeaveError  # noqa: E402
-from pointweave.model import PointWeave  # noqa: E402
-from pointweave.presets import get_preset  # noqa: E402
+from pointweave.checkpoint import load_checkpoint, save_checkpoint
+from pointweave.config import ModelConfig
+from pointweave.errors import PointWeaveError
+from pointweave.model import PointWeave
+from pointweave.presets import get_preset
 
 
 def grow(source: str | Path, preset: str, seed: int = 0) -> tuple[PointWeave, ModelConfig, list[str]]:

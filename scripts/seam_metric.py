@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from pipelines.evaluation.evaluate import spread_index
+from pipelines.sizes import size_type
 from pipelines.training.real_split import VALIDATION
 from pointweave.images import save_image
 from pointweave.views import prepare_views
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--captures", nargs="*", default=list(VALIDATION))
     p.add_argument("--cache", type=Path, default=Path("/work/cache/train_scenes"))
     p.add_argument("--sets", nargs="*", default=[], help="extra Scene or dataset folders")
-    p.add_argument("--size", default="320x240", help="WxH")
+    p.add_argument("--size", type=size_type(), default=(320, 240), metavar="WxH")
     p.add_argument("--max-entries", type=int, default=8)
     p.add_argument("--band", type=int, default=3)
     p.add_argument("-o", "--out", type=Path, default=REPO / "out" / "seam")
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from pointweave.scene import Scene
 
     torch.set_num_threads(1)
-    width, height = (int(x) for x in args.size.lower().split("x"))
+    width, height = args.size
     scenes = {name: Scene.load(args.cache / name) for name in args.captures}
     for raw in args.sets:
         scenes[Path(raw).name] = scene_for(Path(raw), REPO / "out" / ".pointweave_scenes")

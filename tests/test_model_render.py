@@ -12,7 +12,7 @@ from pointweave.errors import PointWeaveError
 from pointweave.model import PointSet, PointWeave, describe_preset
 from pointweave.model.backbone import neighbor_views
 from pointweave.model.synthetic import random_similarity, toy_views
-from pointweave.presets import get_preset
+from pointweave.presets import get_preset, preset_names
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +157,7 @@ def test_presets_and_info():
         paper = PointWeave("paper")
     n_dec = paper.parameter_counts()["decoder"]
     assert 14.5e6 < n_dec < 16e6  # the paper's NAFNet decoder: 15.2 M
-    with pytest.raises(PointWeaveError, match="cpu, paper"):
+    with pytest.raises(PointWeaveError, match=", ".join(preset_names())):
         get_preset("huge")
     cfg = get_preset("cpu")
     with pytest.raises(dataclasses.FrozenInstanceError):  # a preset cannot be changed by whoever holds it
