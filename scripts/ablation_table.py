@@ -4,7 +4,8 @@ Each ``DIR`` (``OUT_ROOT/NAME``) holds ``real/summary.json`` (held-out captures)
 ``shared/summary.json`` (the shared sets) and ``proc.json`` (procedural). Render time: each checkpoint
 in ``DIR/DONE`` renders one 256² templeRing target from 2 views, interleaved with the others, minimum
 of ``--repeats`` CPU times (one thread), so the ratios compare models measured side by side.
-Writes ``table.md`` and ``table.json`` into ``-o`` and prints both.
+Writes ``table.md`` and ``table.json`` into ``-o`` and prints both; with ``--train-runs`` also
+``val_curves.png``, the runs' validation PSNR against steps.
 
     .venv/bin/python scripts/ablation_table.py out/ablation/shipped out/ablation/real2 -o out/ablation
 """
@@ -79,6 +80,22 @@ def render_ms(checkpoints: dict[str, str], repeats: int) -> dict[str, float]:
     return best
 
 
+def draw_curves(specs: list[str], path: Path) -> None:
+    """The trainer's validation PSNR (its held-out procedural samples) per step, one line per run."""
+    import csv
+
+    from pipelines.evaluation.plots import line_plot
+
+    series = {}
+    for spec in specs:
+        label, _, run = spec.rpartition("=")
+        rows = list(csv.DictReader(open(Path(run) / "val_log.csv", newline="")))
+        series[label or Path(run).name] = ([int(r["step"]) for r in rows], [float(r["psnr"]) for r in rows])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line_plot(path, series, title="procedural validation, 128²", xlabel="fine-tuning step from stage 4",
+              ylabel="PSNR (dB)")
+
+
 def _f(value, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
@@ -89,8 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--labels", nargs="*", default=None, help="a description per run (default: its folder name)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--no-time", action="store_true")
+    p.add_argument("--train-runs", nargs="*", default=[], metavar="LABEL=RUN_DIR",
+                   help="training run folders whose val_log.csv to draw as val_curves.png")
     p.add_argument("-o", "--out", type=Path, default=REPO / "out" / "ablation")
     args = p.parse_args(argv)
+    if args.train_runs:
+        draw_curves(args.train_runs, args.out / "val_curves.png")
     rows = [collect(run) for run in args.runs]
     labels = args.labels or [r["name"] for r in rows]
     if not args.no_time:
