@@ -29,6 +29,10 @@ def _load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+#: the Sacré-Cœur scene is named after its folder: an ingested Scene ("sacre") or the photo folder ("mapping")
+ALIASES = {"mapping": "sacre"}
+
+
 def collect(run: Path) -> dict:
     """One run folder -> flat figures (None where a part is missing)."""
     row: dict = {"name": run.name}
@@ -46,7 +50,7 @@ def collect(run: Path) -> dict:
         row["seam_band"] = sum(bands) / len(bands) if bands else None
     shared = _load(run / "shared" / "summary.json")
     if shared:
-        scenes = shared["methods"]["model"]["scenes"]
+        scenes = {ALIASES.get(k, k): v for k, v in shared["methods"]["model"]["scenes"].items()}
         row["shared"] = {name: scenes[name]["psnr"] for name in SHARED if name in scenes}
         row["shared_ssim"] = {name: scenes[name]["ssim"] for name in SHARED if name in scenes}
         sharp = [scenes[n]["sharpness"] for n in SHARED if n in scenes and scenes[n].get("sharpness") is not None]

@@ -1,8 +1,9 @@
 #!/bin/bash
 # Every real-data and procedural figure of issue #17's ablation table for one checkpoint, one thread:
 #   held-out real captures (scripts/eval_real_split.py, 256², 8 gap-2 triplets each), the footprint-seam band
-#   (scripts/seam_metric.py, 320x240), the shared sets (`pointweave eval`, 256², 10 triplets; Sacré-Cœur as
-#   the cached 8-triplet Scene), 50 held-out procedural scenes (128², one exposure per capture).
+#   (scripts/seam_metric.py, 320x240), the shared sets (`pointweave eval`, 256², 10 triplets), 50 held-out
+#   procedural scenes (128², one exposure per capture). Sacré-Cœur is sacre_coeur/mapping, ingested by SfM on
+#   every call unless SACRE_SCENE names an ingested Scene of it (the README's figures: SACRE_SCENE=/work/cache/sets/sacre).
 # usage: scripts/eval_checkpoint.sh CHECKPOINT NAME [OUT_ROOT]   -> OUT_ROOT/NAME/{real,seam,shared,proc.json}
 # then: .venv/bin/python scripts/ablation_table.py OUT_ROOT/NAME ...
 set -u
@@ -11,7 +12,7 @@ mkdir -p "$O"
 export OMP_NUM_THREADS=1
 PY=.venv/bin/python
 D=${POINTWEAVE_DATA:-../shared/data}
-SACRE=${SACRE_SCENE:-/work/cache/sets/sacre}
+SACRE=${SACRE_SCENE:-$D/sacre_coeur/mapping}
 $PY scripts/eval_real_split.py --checkpoint "$CK" --curve-label "$NAME" --no-shipped --no-nearest --sizes 256 \
     -o "$O/real" > "$O/real.log" 2>&1 || echo "real split failed: $O/real.log"
 $PY scripts/seam_metric.py --models "$NAME=$CK" -o "$O/seam" > "$O/seam.log" 2>&1 || echo "seam failed: $O/seam.log"
