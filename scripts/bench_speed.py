@@ -31,7 +31,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SCENE = Path(os.environ.get("POINTWEAVE_BENCH_SCENE", "/work/cache/sets/templeRing"))
 STAGES = ("knn", "attention", "retrieval", "decoder")
-WEIGHTS = REPO / "pointweave" / "weights" / "cpu.pt"
 
 
 # ----------------------------------------------------------------------------- worker (runs in the tree under test)
@@ -245,9 +244,12 @@ def run_worker(args) -> int:
 
 
 # ----------------------------------------------------------------------------- driver
+_WEIGHTS: list[Path] = []  # set by main: the one checkpoint both trees load
+
+
 def _spawn(tree: Path, worker: str, extra: list[str]) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               POINTWEAVE_BENCH_WEIGHTS=str(WEIGHTS))
+               POINTWEAVE_BENCH_WEIGHTS=str(_WEIGHTS[0]))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", worker, *extra]
     proc = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -280,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="only: eval-style renders of the four real sets, base vs new, max |difference|")
     ap.add_argument("--base", type=Path, default=Path("/work/base_b964403"))
     ap.add_argument("--new", type=Path, default=REPO)
+    ap.add_argument("--weights", type=Path, default=None,
+                    help="checkpoint rendered by both trees (default: the base tree's shipped cpu.pt, which a newer "
+                         "tree reads too; newer weights carry config fields an older tree refuses)")
     ap.add_argument("--k", nargs="+", type=int, default=[5, 20])
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--rounds", type=int, default=2)
@@ -289,6 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         return run_worker(args)
+    _WEIGHTS[:] = [args.weights or args.base / "pointweave" / "weights" / "cpu.pt"]
+    if not _WEIGHTS[0].is_file():
+        raise SystemExit(f"{_WEIGHTS[0]}: no such checkpoint; pass --weights with one both trees can load")
     if args.compare_renders:
         res = compare_renders(args.base, args.new, args.triplets)
         print(json.dumps(res))

@@ -77,3 +77,18 @@ def test_falls_back_to_kdtree_without_the_kernel(monkeypatch):
     index = ProjectedPointIndex(torch.rand(50, 2) * 8, torch.ones(50, dtype=torch.bool), backend="auto")
     assert index.backend == "kdtree"
     assert np.all(index.query(pixel_grid(8, 8).reshape(-1, 2), 4)[1].numpy())
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(order=st.permutations(list(range(64))), jumps=st.lists(st.tuples(_coord, _coord), max_size=6),
+       k=st.integers(1, 24), seed=st.integers(0, 2**16))
+def test_previous_query_bound_in_any_query_order(order, jumps, k, seed):
+    """Each query skips points beyond the previous query's K-th distance + their separation: exact whatever
+    the order (neighbours, repeats, far jumps, queries outside the image between them)."""
+    g = torch.Generator().manual_seed(seed)
+    uv = torch.round(torch.rand(90, 2, generator=g) * 48) / 2  # lattice points: many ties
+    valid = torch.rand(90, generator=g) > 0.2
+    grid = pixel_grid(8, 8).reshape(-1, 2) * 3
+    queries = torch.cat([grid[torch.tensor(order)], torch.tensor(jumps, dtype=torch.float32).reshape(-1, 2),
+                         grid[:4], grid[:4]])  # the same query twice in a row: a zero shift
+    _check(uv, valid, queries, k, extent=(0.0, 0.0, 24.0, 24.0))

@@ -11,6 +11,9 @@
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#ifdef __FMA__
+#include <immintrin.h>
+#endif
 
 #define BLOCK 16 /* rays per block */
 #define KMAX 64
@@ -25,6 +28,17 @@ static const double MAGIC = 6755399441055744.0; /* 1.5 * 2^52 */
 typedef float v8f __attribute__((vector_size(32)));
 typedef double v8d __attribute__((vector_size(64)));
 typedef int64_t v8l __attribute__((vector_size(64)));
+
+/* acc + w v for 8 lanes. The file is built without contraction (the retrieval's projection must round as
+   the reference's does), so the sums of eq. 2 and of z_i ask for fused multiply-adds by name: they halve the
+   kernel's arithmetic, and the reference's own matmuls (MKL) use FMA in another order anyway */
+static inline v8f fma8(float w, v8f v, v8f acc) {
+#ifdef __FMA__
+    return (v8f)_mm256_fmadd_ps(_mm256_set1_ps(w), (__m256)v, (__m256)acc);
+#else
+    return acc + w * v;
+#endif
+}
 
 /* sin and cos of 8 lanes in double: Cody-Waite reduction by pi/2, fdlibm's kernel polynomials,
    libm for lanes beyond 1e5 (where the 3-part reduction loses bits) and for non-finite ones */
@@ -61,7 +75,7 @@ static inline void sincos8(v8d x, v8d *s_out, v8d *c_out) {
 #define ENCODE(NOUT, v, w0, L, W, ldw, col_id, col_s, col_c, acc)                                     \
     do {                                                                                               \
         const v8f v_ = (v);                                                                            \
-        for (int o_ = 0; o_ < (NOUT); ++o_) (acc)[o_] += (W)[o_ * (ldw) + (col_id)] * v_;              \
+        for (int o_ = 0; o_ < (NOUT); ++o_) (acc)[o_] = fma8((W)[o_ * (ldw) + (col_id)], v_, (acc)[o_]); \
         v8d s_, c_;                                                                                    \
         sincos8(__builtin_convertvector(v_ * (w0), v8d), &s_, &c_);                                    \
         for (int k_ = 0; k_ < (L); ++k_) {                                                             \
@@ -72,7 +86,8 @@ static inline void sincos8(v8d x, v8d *s_out, v8d *c_out) {
             }                                                                                          \
             const v8f fs_ = __builtin_convertvector(s_, v8f), fc_ = __builtin_convertvector(c_, v8f); \
             for (int o_ = 0; o_ < (NOUT); ++o_)                                                        \
-                (acc)[o_] += (W)[o_ * (ldw) + (col_s) + k_] * fs_ + (W)[o_ * (ldw) + (col_c) + k_] * fc_; \
+                (acc)[o_] = fma8((W)[o_ * (ldw) + (col_c) + k_], fc_,                                  \
+                                 fma8((W)[o_ * (ldw) + (col_s) + k_], fs_, (acc)[o_]));                \
         }                                                                                              \
     } while (0)
 
@@ -229,11 +244,11 @@ void fused_attend(int64_t r0, int64_t r1, const int64_t *ints, const float *fl,
                 if (!val[p]) continue;
                 const float a = prob[j];
                 const float *T0 = table + gi[p] * (int64_t)(8 + 1) * 32; /* point-major: [b_j; A_j^T] contiguous */
-                for (int c = 0; c < 4; ++c) zi[c] += a * load8(T0 + 8 * c);
+                for (int c = 0; c < 4; ++c) zi[c] = fma8(a, load8(T0 + 8 * c), zi[c]);
                 for (int r = 0; r < 8; ++r) {
                     const float w = a * uacc[r * PMAX + p];
                     const float *Tr = T0 + (r + 1) * 32;
-                    for (int c = 0; c < 4; ++c) zi[c] += w * load8(Tr + 8 * c);
+                    for (int c = 0; c < 4; ++c) zi[c] = fma8(w, load8(Tr + 8 * c), zi[c]);
                 }
             }
             float *zo = z_out + ray * 32;
