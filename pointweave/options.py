@@ -28,6 +28,10 @@ DECODER_PRECISIONS = ("float32", "bfloat16")
 #: Target pixels per chunk of the per-pixel stages by device type: 2048 keeps the per-pair tensors in
 #: cache on a CPU (25 % faster than 8192 at 256², K = 20); on CUDA fewer, larger kernels pay.
 DEFAULT_CHUNK = {"cpu": 2048, "cuda": 65536}
+#: ... except where the fused CPU kernel runs (inference): it makes no per-pair tensors, so larger chunks only
+#: save per-call overhead (templeRing 256², K = 20, 1 thread, side by side: 2048 344 ms a frame, 8192 341,
+#: 16384 335; the attention 117 -> 104 ms). Same pixels bit for bit.
+FUSED_CPU_CHUNK = 16384
 MIN_CHUNK = 16  # fewer rows and BLAS takes other code paths, so the result would depend on the chunking
 BUDGET_MODES = ("off", "merge", "confidence", "merge+confidence")
 

@@ -193,3 +193,21 @@ def test_info_command_prints_the_parameter_counts(capsys):
     out = capsys.readouterr().out
     assert "preset cpu" in out and "decoder" in out and "total" in out
     assert main(["info", "--preset", "nope"]) == 2
+
+
+def test_default_chunk_is_the_fused_one_for_inference_and_changes_nothing(cpu_model):
+    from pointweave.model import fused
+    from pointweave.options import DEFAULT_CHUNK, FUSED_CPU_CHUNK
+
+    with torch.no_grad():
+        ctx, tgt = toy_views(height=32, width=32, targets=1, seed=3, target_size=(140, 150))
+        pts = cpu_model.encode(ctx)
+        expected = FUSED_CPU_CHUNK if fused.available() else DEFAULT_CHUNK["cpu"]
+        assert cpu_model.default_chunk("cpu", 20, pts.positions) == expected
+        assert cpu_model.default_chunk("cpu", fused.KMAX + 1) == DEFAULT_CHUNK["cpu"]  # the reference path
+        default = cpu_model.render(pts, tgt)
+        small = cpu_model.render(pts, tgt, chunk=DEFAULT_CHUNK["cpu"])
+        for f in dataclasses.fields(default):
+            assert torch.equal(getattr(default, f.name), getattr(small, f.name)), f.name
+    weight = next(cpu_model.parameters())
+    assert cpu_model.default_chunk("cpu", 20, weight) == DEFAULT_CHUNK["cpu"]  # autograd: the reference path

@@ -15,7 +15,7 @@ from pipelines.render.context_choice import ContextPlan
 from pipelines.render.context_render import ContextRenderer, clamp_k
 from pipelines.render.report import say
 from pointweave.cameras import Cameras
-from pointweave.options import DEFAULT_CHUNK, RenderOptions
+from pointweave.options import RenderOptions
 
 __all__ = ["choose_chunk", "counted", "probe_estimate", "render_frames", "render_settings", "stepped_frames"]
 
@@ -34,7 +34,8 @@ def choose_chunk(H: int, W: int, K: int, budget_mb: float, preset_chunk: int) ->
 def render_settings(model, device_type: str, out_size: tuple[int, int], cfg: FlythroughConfig) -> tuple[int, int]:
     """``(K, chunk)`` of a fly-through's renders."""
     knn_k = cfg.K or model.cfg.knn_k
-    preset_chunk = DEFAULT_CHUNK.get(device_type, DEFAULT_CHUNK["cpu"])  # the device's default chunk
+    with torch.no_grad():  # the device's default chunk for inference (larger where the fused CPU kernel runs)
+        preset_chunk = model.default_chunk(device_type, knn_k)
     return knn_k, cfg.chunk or choose_chunk(*out_size, knn_k, cfg.memory_budget_mb, preset_chunk)
 
 

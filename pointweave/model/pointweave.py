@@ -24,9 +24,10 @@ from torch import Tensor, nn
 from ..cameras import Cameras, pixel_grid
 from ..config import ModelConfig
 from ..errors import PointWeaveError
-from ..options import PointBudget, RenderOptions, RenderPlan
+from ..options import DEFAULT_CHUNK, FUSED_CPU_CHUNK, PointBudget, RenderOptions, RenderPlan
 from ..presets import get_preset, preset_budget
 from ..views import Views
+from . import fused
 from .attention import RayPointAttention
 from .backbone import DepthBackbone, depth_from_tau
 from .budget import apply_budget
@@ -200,6 +201,9 @@ class PointWeave(nn.Module):
                  "retrieval": retrieval}
         options = dataclasses.replace(options or RenderOptions(), **{k: v for k, v in given.items() if v is not None})
         plan = options.plan(self.cfg.knn_k, points.device)
+        if options.chunk is None:
+            plan = dataclasses.replace(plan, chunk=self.default_chunk(points.device, plan.K, points.positions,
+                                                                      points.base, points.mats))
         cams = target_cameras
         if cams.K.ndim == 3:
             cams = cams.reshape(cams.K.shape[0], 1)
@@ -213,6 +217,15 @@ class PointWeave(nn.Module):
         views = retrieval_views(points.num_views, self.cfg.context_views_for_retrieval)
         return RenderOutput.stack([self._render_target(points, cams[:, ti], table, log_depths, views, plan, timer)
                                    for ti in range(T)])
+
+    def default_chunk(self, device: torch.device | str, K: int, *tensors: Tensor) -> int:
+        """Pixels per chunk of the per-pixel stages when ``render`` is given none: the device's
+        :data:`~pointweave.options.DEFAULT_CHUNK`, or :data:`~pointweave.options.FUSED_CPU_CHUNK` where the
+        fused CPU kernel will run (no autograd through ``tensors``, a K it handles)."""
+        device = torch.device(device)
+        if device.type == "cpu" and fused.usable(self.attention, *(tensors or (torch.empty(0),)), K=K):
+            return FUSED_CPU_CHUNK
+        return DEFAULT_CHUNK.get(device.type, DEFAULT_CHUNK["cpu"])
 
     def _render_target(self, points: PointSet, cam: Cameras, table: Tensor, log_depths: Tensor, views: list[int],
                        plan: RenderPlan, timer: StageTimer) -> RenderOutput:

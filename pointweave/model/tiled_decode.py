@@ -46,21 +46,57 @@ def _pw(conv, x: Tensor) -> Tensor:
     return y.view(N, H, W, -1).permute(0, 3, 1, 2)
 
 
-def _gate(x: Tensor) -> Tensor:
-    a, b = x.chunk(2, dim=1)
-    return a * b
+def _rows(x: Tensor) -> Tensor:
+    """Channels-last ``(N, C, H, W)`` as its pixel rows ``(N, H·W, C)`` (a view)."""
+    N, C, H, W = x.shape
+    return x.permute(0, 2, 3, 1).reshape(N, H * W, C)
 
 
-def _ffn_tail(blk: NAFBlock, x: Tensor, g: Tensor) -> Tensor:
-    """After the gate and the SCA scaling ``g``: conv3, β residual, the FFN, γ residual."""
-    y = torch.addcmul(x, _pw(blk.conv3, g), blk.beta)
-    return torch.addcmul(y, _pw(blk.conv5, _gate(_pw(blk.conv4, _ln(blk.norm2, y)))), blk.gamma)
+def _image(rows: Tensor, H: int, W: int) -> Tensor:
+    """Pixel rows ``(N, H·W, C)`` as a channels-last ``(N, C, H, W)`` view."""
+    return rows.view(rows.shape[0], H, W, -1).permute(0, 3, 1, 2)
+
+
+def _gate_ones(x: Tensor) -> Tensor:
+    """SimpleGate of channels-last ``x`` ``(N, 2C, H, W)`` as pixel rows ``(N, H·W, C + 1)`` whose last column is
+    ones: the next 1×1 convolution's bias then rides in its matrix product instead of a pass of its own."""
+    N, C2, H, W = x.shape
+    out = torch.empty(N, H, W, C2 // 2 + 1, dtype=x.dtype)
+    out[..., -1] = 1
+    a, b = x.permute(0, 2, 3, 1).chunk(2, dim=-1)
+    torch.mul(a, b, out=out[..., :-1])
+    return out.view(N, H * W, -1)
+
+
+def _ffn_tail(blk: NAFBlock, x: Tensor, g: Tensor, sca: Tensor) -> Tensor:
+    """After the gate (``g`` from :func:`_gate_ones`) with the SCA scale ``sca`` ``(N, C')``: y = x + β·conv3(sca·g),
+    then y + γ·conv5(gate(conv4(LN(y)))).
+
+    The SCA scale, β, γ and the biases of conv3 and conv5 are folded into those matrix products, each an
+    product plus the residual: two passes over the frame where the module takes five (a scale, two bias adds,
+    two addcmul). Same sums in another order, ≤ 1e-5 (tests)."""
+    N, C, H, W = x.shape
+    beta, gamma = blk.beta.view(-1), blk.gamma.view(-1)
+    w3 = blk.conv3.weight.flatten(1)  # (C, C')
+    W3 = torch.empty(N, w3.shape[1] + 1, C, dtype=x.dtype)
+    W3[:, :-1] = (beta[:, None] * w3).t().unsqueeze(0) * sca.unsqueeze(-1)  # [n, k, c] = β_c w3[c, k] sca[n, k]
+    W3[:, -1] = beta * blk.conv3.bias
+    y = torch.bmm(g, W3).add_(_rows(x))  # (N, H·W, C); mm + add_ beats addmm's copy of the residual
+    h = _gate_ones(_pw(blk.conv4, _ln(blk.norm2, _image(y, H, W))))
+    w5 = blk.conv5.weight.flatten(1)
+    W5 = torch.cat([(gamma[:, None] * w5).t(), (gamma * blk.conv5.bias)[None]], 0)  # (C' + 1, C)
+    out = torch.mm(h.view(N * H * W, -1), W5).add_(y.view(N * H * W, C))
+    return _image(out.view(N, H * W, C), H, W)
+
+
+def _sca(blk: NAFBlock, pooled: Tensor) -> Tensor:
+    """The SCA's 1×1 convolution of the pooled gate ``(N, C')`` -> its scale ``(N, C')``."""
+    return blk.sca[1](pooled[..., None, None]).flatten(1)
 
 
 def _block(blk: NAFBlock, x: Tensor) -> Tensor:
-    g = _gate(blk.conv2(_pw(blk.conv1, _ln(blk.norm1, x))))
-    g = g * blk.sca[1](g.mean((2, 3), keepdim=True))
-    return _ffn_tail(blk, x, g)
+    g = _gate_ones(blk.conv2(_pw(blk.conv1, _ln(blk.norm1, x))))
+    return _ffn_tail(blk, x, g, _sca(blk, g[..., :-1].mean(1)))
 
 
 def _cl(x: Tensor) -> Tensor:
@@ -77,8 +113,11 @@ def _pad_to_multiple(dec: NAFDecoder, *maps: Tensor) -> list[Tensor]:
 def decode_fast(dec: NAFDecoder, z: Tensor, w: Tensor) -> Tensor:
     """``dec(z, w)`` for inference: z ``(N, C+5, H, W)``, w ``(N, 10, H, W)`` -> RGB ``(N, 3, H, W)``."""
     H, W = z.shape[-2:]
-    z, w = _pad_to_multiple(dec, _cl(z), _cl(w))
-    x = dec.phi_z(z) + dec.phi_w(w)
+    # eq. 3's φ_Z(Z̃) + φ_W(W) as one convolution over [Z̃, W]: one output pass, no sum
+    (zw,) = _pad_to_multiple(dec, _cl(torch.cat([z, w], dim=1)))
+    weight = torch.cat([dec.phi_z.weight, dec.phi_w.weight], dim=1)
+    x = F.conv2d(zw, weight, dec.phi_z.bias + dec.phi_w.bias, padding=1)
+    del zw
     skips = []
     for enc, down in zip(dec.encoders, dec.downs, strict=True):
         for blk in enc:
@@ -134,17 +173,17 @@ def _block_tiled(blk: NAFBlock, x: Tensor, size: int) -> Tensor:
         a = _pw(blk.conv1, _ln(blk.norm1, part))
         # conv2 pads conv1's *output* with zeros: the halo outside the frame is zero, not conv1 of anything
         a = F.pad(a, (1, 1, ya - (y0 - 1), (y1 + 1) - yb))
-        return _gate(_conv3_valid(blk.conv2, a))
+        return _gate_ones(_conv3_valid(blk.conv2, a))
 
     total = torch.zeros(x.shape[0], blk.conv3.in_channels, dtype=torch.float64)
     for y0, y1 in bands:  # pass 1: the SCA's global average pool over the whole frame
-        total += gated(y0, y1, None).sum((2, 3), dtype=torch.float64)
-    sca = blk.sca[1]((total / (h * w)).to(x.dtype)[..., None, None])
+        total += gated(y0, y1, None)[..., :-1].sum(1, dtype=torch.float64)
+    sca = _sca(blk, (total / (h * w)).to(x.dtype))
     top = None
     for y0, y1 in bands:  # pass 2: the block, band by band, in place
-        g = gated(y0, y1, top) * sca
+        g = gated(y0, y1, top)
         top = x[..., y1 - 1:y1, :].clone()  # this band's last input row: the next band's upper halo
-        x[..., y0:y1, :] = _ffn_tail(blk, x[..., y0:y1, :], g)
+        x[..., y0:y1, :] = _ffn_tail(blk, x[..., y0:y1, :], g, sca)
     return x
 
 
