@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     head = ("| run | held-out captures PSNR (SSIM, sharp) | seam band / gap | "
             + " | ".join(SHORT.get(n, n) for n in SHARED) + " | procedural | render ms (× first) |")
     lines = [head, "|---" * (5 + len(SHARED)) + "|"]
-    for label, r in zip(labels, rows):
+    for label, r in zip(labels, rows, strict=True):
         shared = r.get("shared", {})
         ms = r.get("render_ms")
         ratio = f" ({ms / base:.2f}×)" if ms and base else ""

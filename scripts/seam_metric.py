@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             index = spread_index(scene, 2, args.max_entries)
             acc = {label: [0.0, 0, 0.0, 0] for label in models}
             crop_rows = None
-            for key, entry in index.items():
+            for entry in index.values():
                 ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(width, height))
                 gt = tgt.images[0]
                 row_imgs, row_bands = [gt], []
@@ -90,8 +90,10 @@ def main(argv: list[str] | None = None) -> int:
                     band = band_mask(out.context[0].float(), args.band)
                     sq = ((image - gt) ** 2).mean(dim=1)  # (T, H, W)
                     a = acc[label]
-                    a[0] += float(sq[band].sum()); a[1] += int(band.sum())
-                    a[2] += float(sq[~band].sum()); a[3] += int((~band).sum())
+                    a[0] += float(sq[band].sum())
+                    a[1] += int(band.sum())
+                    a[2] += float(sq[~band].sum())
+                    a[3] += int((~band).sum())
                     row_imgs.append(image)
                     shown = image.clone()
                     shown[:, 0][band] = 1.0

@@ -14,7 +14,8 @@ from pointweave.model import PointWeave
 from pointweave.model.synthetic import toy_views
 from pointweave.presets import get_preset
 
-_SPEC = importlib.util.spec_from_file_location("grow_decoder", Path(__file__).parents[1] / "scripts" / "grow_decoder.py")
+_SCRIPT = Path(__file__).parents[1] / "scripts" / "grow_decoder.py"
+_SPEC = importlib.util.spec_from_file_location("grow_decoder", _SCRIPT)
 grow_decoder = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(grow_decoder)
 
