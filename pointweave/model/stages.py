@@ -366,13 +366,13 @@ def decode(decoder: NAFDecoder, z: Tensor, cues: Tensor, wmap: Tensor, precision
     tiled = fast and H * W > TILED_DECODE_PIXELS
     if tiled:
         border = 0  # the tiles bound memory; a padded copy of the inputs would not
-    if border:
+    if border and not fast:
         z, cues, wmap = (F.pad(t, (border,) * 4, mode="replicate") for t in (z, cues, wmap))
     with torch.autocast(z.device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16"):
         if tiled:
             rgb = decode_tiled(decoder, z, wmap, cues=cues)
-        elif fast:
-            rgb = decode_fast(decoder, torch.cat([z, cues], dim=1), wmap)
+        elif fast:  # pads and joins the maps itself, in one channels-last copy
+            rgb = decode_fast(decoder, z, wmap, cues=cues, border=border)
         else:
             rgb = decoder(torch.cat([z, cues], dim=1), wmap)
     rgb = rgb.float()

@@ -109,12 +109,31 @@ def _pad_to_multiple(dec: NAFDecoder, *maps: Tensor) -> list[Tensor]:
     return [F.pad(m, (0, pw, 0, ph), mode="replicate") if ph or pw else m for m in maps]
 
 
+def _input(dec: NAFDecoder, maps: list[Tensor], border: int) -> Tensor:
+    """``maps`` ``(N, C_i, H, W)`` (any memory layout) side by side in one channels-last tensor, edge-replicated by
+    ``border`` round the frame and then to the decoder's multiple at the right and bottom (one copy per map
+    into the pixel-major buffer: the render's Z and W are pixel-major already, so this is a plain copy)."""
+    N, _, H, W = maps[0].shape
+    buf = torch.empty(N, H, W, sum(m.shape[1] for m in maps), dtype=maps[0].dtype)
+    c = 0
+    for m in maps:
+        buf[..., c:c + m.shape[1]] = m.permute(0, 2, 3, 1)
+        c += m.shape[1]
+    x = buf.permute(0, 3, 1, 2)
+    ph, pw = (-(H + 2 * border)) % dec.multiple, (-(W + 2 * border)) % dec.multiple
+    if border or ph or pw:  # replicate of replicate: one pad
+        x = F.pad(x, (border, border + pw, border, border + ph), mode="replicate")
+    return x
+
+
 @torch.no_grad()
-def decode_fast(dec: NAFDecoder, z: Tensor, w: Tensor) -> Tensor:
-    """``dec(z, w)`` for inference: z ``(N, C+5, H, W)``, w ``(N, 10, H, W)`` -> RGB ``(N, 3, H, W)``."""
-    H, W = z.shape[-2:]
+def decode_fast(dec: NAFDecoder, z: Tensor, w: Tensor, cues: Tensor | None = None, border: int = 0) -> Tensor:
+    """``dec(cat[z, cues], w)`` for inference: z ``(N, C(+5), H, W)``, w ``(N, 10, H, W)``, ``cues`` (optional)
+    ``(N, 5, H, W)`` the last channels of Z̃ given apart -> RGB ``(N, 3, H + 2·border, W + 2·border)``; ``border``
+    pixels of edge-replicated input round the frame (:func:`~.stages.decode` crops them off)."""
+    H, W = z.shape[-2] + 2 * border, z.shape[-1] + 2 * border
+    zw = _input(dec, [z, *([cues] if cues is not None else []), w], border)
     # eq. 3's φ_Z(Z̃) + φ_W(W) as one convolution over [Z̃, W]: one output pass, no sum
-    (zw,) = _pad_to_multiple(dec, _cl(torch.cat([z, w], dim=1)))
     weight = torch.cat([dec.phi_z.weight, dec.phi_w.weight], dim=1)
     x = F.conv2d(zw, weight, dec.phi_z.bias + dec.phi_w.bias, padding=1)
     del zw
