@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -161,3 +163,31 @@ def test_the_point_major_cache_never_serves_another_tables_copy():
                 del table, got
     # the loop above only tests the bug when an address came round again
     assert len(addresses) < 12
+
+
+def test_the_point_table_cache_serves_only_the_same_unchanged_point_set(scene):
+    """Frames of one point set share one table; a new point set (even at a reused address) or changed features
+    get their own, and training (autograd) never reads the cache."""
+    from pointweave.model import stages
+
+    pts = scene[1]
+    with torch.no_grad():
+        stages._table_cache = None
+        first = stages.point_table(pts, 20)
+        assert stages.point_table(pts, 20) is first
+        assert stages.point_table(pts, 5) is not first and stages.point_table(pts, 5).shape[1] == first.shape[1] - 15
+        for seed in range(6):  # new point sets of the same shape, the old one freed each time
+            base = torch.rand(pts.base.shape, generator=torch.Generator().manual_seed(seed))
+            other = dataclasses.replace(pts, base=base)
+            got = stages.point_table(other, 20)
+            assert torch.equal(got, stages._build_table(other, 20)), seed
+            del other, got, base
+        changed = dataclasses.replace(pts, base=pts.base.clone())
+        before = stages.point_table(changed, 20)
+        changed.base.add_(1.0)  # in place: a new version
+        assert torch.equal(stages.point_table(changed, 20), stages._build_table(changed, 20))
+        assert not torch.equal(before, stages._build_table(changed, 20))
+    base = pts.base.clone().requires_grad_(True)
+    with torch.enable_grad():
+        trained = dataclasses.replace(pts, base=base)
+        assert stages.point_table(trained, 20) is not stages.point_table(trained, 20)

@@ -18,6 +18,7 @@ Per frame (``scripts/bench_speed.py``): attention + retrieval 531 ms (b964403) -
 from __future__ import annotations
 
 import ctypes
+import functools
 import weakref
 from pathlib import Path
 
@@ -47,10 +48,16 @@ def available() -> bool:
 
 def _first_freq(pe) -> float | None:
     """ω_0 when the encoding's frequencies are consecutive doublings in float32 (what the kernel assumes)."""
-    f = pe.freqs.float()
-    if f.numel() == 0 or not torch.equal(f, f[0] * 2.0 ** torch.arange(f.numel(), dtype=torch.float32)):
+    return _first_of(tuple(pe.freqs.float().tolist()))
+
+
+@functools.lru_cache(maxsize=64)
+def _first_of(freqs: tuple[float, ...]) -> float | None:
+    # float32 values times powers of two are exact in Python floats: the same test as in float32 tensors
+    # (checked on every call and chunk, so without a dozen tensor ops each time)
+    if not freqs or any(f != freqs[0] * 2.0 ** k for k, f in enumerate(freqs)):
         return None
-    return float(f[0])
+    return freqs[0]
 
 
 def usable(attention: RayPointAttention, *tensors: Tensor, K: int) -> bool:

@@ -83,6 +83,8 @@ class RenderOutput:
     @classmethod
     def stack(cls, frames: list[RenderOutput]) -> RenderOutput:
         """Per-target outputs ``(B, ...)`` -> one ``(B, T, ...)``."""
+        if len(frames) == 1:  # a view, not a copy of every full-frame map (the fly-through's case)
+            return cls(**{f.name: getattr(frames[0], f.name).unsqueeze(1) for f in dataclasses.fields(cls)})
         return cls(**{f.name: torch.stack([getattr(x, f.name) for x in frames], dim=1)
                       for f in dataclasses.fields(cls)})
 

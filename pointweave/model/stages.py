@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
@@ -70,9 +71,31 @@ def pixel_chunks(n: int, chunk: int, min_tail: int = 16) -> list[tuple[int, int]
     return bounds
 
 
+_table_cache: tuple | None = None
+
+
 def point_table(points: PointSet, K: int) -> Tensor:
     """``(R + 1, B·M + K, C)``: [b_j; A_jᵀ] per point for the aggregation (see ``attention.weave``), then K zero
-    rows for the masked slots."""
+    rows for the masked slots.
+
+    Without autograd the last point set's table is kept (by a weak reference to the point set, never by an
+    address) and served again while its features are unchanged: a fly-through renders every frame from one
+    point set, and the fused kernel's point-major copy of the table (:func:`.fused._point_major`) is then
+    made once, not per frame (both together were ~9 ms of a 256² frame)."""
+    global _table_cache
+    grad = torch.is_grad_enabled() and (points.base.requires_grad or points.mats.requires_grad)
+    key = None
+    if not grad:
+        key = (K, *(None if t.is_inference() else t._version for t in (points.base, points.mats)))
+        if _table_cache is not None and _table_cache[0]() is points and _table_cache[1] == key:
+            return _table_cache[2]
+    table = _build_table(points, K)
+    if key is not None:
+        _table_cache = (weakref.ref(points), key, table)
+    return table
+
+
+def _build_table(points: PointSet, K: int) -> Tensor:
     B, M, C = points.base.shape
     R = points.mats.shape[-1]
     table = torch.cat([points.base.float().unsqueeze(1), points.mats.float().permute(0, 3, 1, 2)], dim=1)
