@@ -21,7 +21,7 @@ import torch
 from .errors import PointWeaveError
 
 __all__ = ["PointBudget", "RenderOptions", "RenderPlan", "KNN_BACKENDS", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
-           "MIN_CHUNK"]
+           "FUSED_CPU_CHUNK", "MIN_CHUNK"]
 
 KNN_BACKENDS = ("auto", "kdtree", "torch")
 DECODER_PRECISIONS = ("float32", "bfloat16")
@@ -142,7 +142,8 @@ class RenderOptions:
             two views at the full stride-4 density (2 · π · 1.8² ≈ 20).
         point_budget: the budget ``encode`` applies (None: the preset's, ``presets.POINT_BUDGETS``).
         chunk: target pixels per chunk of the per-pixel stages (≥ 16; None: :data:`DEFAULT_CHUNK` for
-            the points' device). The result does not depend on it, bit for bit.
+            the points' device, :data:`FUSED_CPU_CHUNK` where the fused CPU kernel runs). The result does
+            not depend on it, bit for bit.
         knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
         retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is all
             zeros, so the decoder sees only the point features and cues.

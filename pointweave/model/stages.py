@@ -81,7 +81,8 @@ def point_table(points: PointSet, K: int) -> Tensor:
     Without autograd the last point set's table is kept (by a weak reference to the point set, never by an
     address) and served again while its features are unchanged: a fly-through renders every frame from one
     point set, and the fused kernel's point-major copy of the table (:func:`.fused._point_major`) is then
-    made once, not per frame (both together were ~9 ms of a 256² frame)."""
+    made once, not per frame (both together were ~9 ms of a 256² frame). Inference tensors carry no version
+    counter: a point set changed in place under ``torch.inference_mode`` needs a new PointSet (``replace``)."""
     global _table_cache
     grad = torch.is_grad_enabled() and (points.base.requires_grad or points.mats.requires_grad)
     key = None
