@@ -35,7 +35,7 @@ static inline int lex_less(double da, int64_t ia, double db, int64_t ib) {
     return da < db || (da == db && ia < ib);
 }
 
-/* visit the points of tiles (i, j) for i in [ia, ib] (row j), or j in [ia, ib] (column i when vertical) */
+/* insert the points [pa, pb) within the bound into the K best so far (d, id: sorted by (d2, index)) */
 #define VISIT_RANGE(pa, pb)                                                             \
     for (int64_t p = (pa); p < (pb); ++p) {                                             \
         const double dx = qx - pts[2 * p], dy = qy - pts[2 * p + 1];                    \

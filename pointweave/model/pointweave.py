@@ -225,7 +225,7 @@ class PointWeave(nn.Module):
         :data:`~pointweave.options.DEFAULT_CHUNK`, or :data:`~pointweave.options.FUSED_CPU_CHUNK` where the
         fused CPU kernel will run (no autograd through ``tensors``, a K it handles)."""
         device = torch.device(device)
-        if device.type == "cpu" and fused.usable(self.attention, *(tensors or (torch.empty(0),)), K=K):
+        if device.type == "cpu" and fused.usable(self.attention, *tensors, K=K):
             return FUSED_CPU_CHUNK
         return DEFAULT_CHUNK.get(device.type, DEFAULT_CHUNK["cpu"])
 

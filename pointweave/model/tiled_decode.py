@@ -72,8 +72,8 @@ def _ffn_tail(blk: NAFBlock, x: Tensor, g: Tensor, sca: Tensor) -> Tensor:
     """After the gate (``g`` from :func:`_gate_ones`) with the SCA scale ``sca`` ``(N, C')``: y = x + β·conv3(sca·g),
     then y + γ·conv5(gate(conv4(LN(y)))).
 
-    The SCA scale, β, γ and the biases of conv3 and conv5 are folded into those matrix products, each an
-    product plus the residual: two passes over the frame where the module takes five (a scale, two bias adds,
+    The SCA scale, β, γ and the biases of conv3 and conv5 are folded into those matrix products, each then
+    added to the residual: two passes over the frame where the module takes five (a scale, two bias adds,
     two addcmul). Same sums in another order, ≤ 1e-5 (tests)."""
     N, C, H, W = x.shape
     beta, gamma = blk.beta.view(-1), blk.gamma.view(-1)
@@ -109,6 +109,13 @@ def _pad_to_multiple(dec: NAFDecoder, *maps: Tensor) -> list[Tensor]:
     return [F.pad(m, (0, pw, 0, ph), mode="replicate") if ph or pw else m for m in maps]
 
 
+def _phi(dec: NAFDecoder, zw: Tensor, padding: int) -> Tensor:
+    """Eq. 3's φ_Z(Z̃) + φ_W(W) as one 3×3 convolution over [Z̃, W]: one output pass and no sum (``padding`` 1:
+    the modules' zero padding; 0: a tile already grown by its halo)."""
+    weight = torch.cat([dec.phi_z.weight, dec.phi_w.weight], dim=1)
+    return F.conv2d(zw, weight, dec.phi_z.bias + dec.phi_w.bias, padding=padding)
+
+
 def _input(dec: NAFDecoder, maps: list[Tensor], border: int) -> Tensor:
     """``maps`` ``(N, C_i, H, W)`` (any memory layout) side by side in one channels-last tensor, edge-replicated by
     ``border`` round the frame and then to the decoder's multiple at the right and bottom (one copy per map
@@ -133,9 +140,7 @@ def decode_fast(dec: NAFDecoder, z: Tensor, w: Tensor, cues: Tensor | None = Non
     pixels of edge-replicated input round the frame (:func:`~.stages.decode` crops them off)."""
     H, W = z.shape[-2] + 2 * border, z.shape[-1] + 2 * border
     zw = _input(dec, [z, *([cues] if cues is not None else []), w], border)
-    # eq. 3's φ_Z(Z̃) + φ_W(W) as one convolution over [Z̃, W]: one output pass, no sum
-    weight = torch.cat([dec.phi_z.weight, dec.phi_w.weight], dim=1)
-    x = F.conv2d(zw, weight, dec.phi_z.bias + dec.phi_w.bias, padding=1)
+    x = _phi(dec, zw, padding=1)
     del zw
     skips = []
     for enc, down in zip(dec.encoders, dec.downs, strict=True):
@@ -222,8 +227,8 @@ def decode_tiled(dec: NAFDecoder, z: Tensor, w: Tensor, tile: int = 128, cues: T
                     memory_format=torch.channels_last)
     for t in tiles(Hp, Wp, tile, align):
         y0, y1, x0, x1 = t
-        zt = _halo(z, t) if c is None else torch.cat([_halo(z, t), _halo(c, t)], dim=1)
-        x[..., y0:y1, x0:x1] = _conv3_valid(dec.phi_z, _cl(zt)) + _conv3_valid(dec.phi_w, _cl(_halo(w, t)))
+        zw = torch.cat([_halo(z, t), *([_halo(c, t)] if c is not None else []), _halo(w, t)], dim=1)
+        x[..., y0:y1, x0:x1] = _phi(dec, _cl(zw), padding=0)
     del z, w, c, maps
     skips = []
     for enc, down in zip(dec.encoders, dec.downs, strict=True):
