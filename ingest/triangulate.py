@@ -18,18 +18,18 @@ OpenCV does the same job in a page.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
 from pointweave.scene import Scene
+from pointweave.scene_points import POINTS_FILE, read_points_npz, write_points_npz
 
 from .nearfar import NearFarConfig, near_far_for_views
 
 __all__ = ["TriangulationConfig", "SparsePoints", "triangulate_known_poses", "fill_near_far", "POINTS_FILE"]
-
-POINTS_FILE = "sparse_points.npz"
 
 
 @dataclass
@@ -54,16 +54,11 @@ class SparsePoints:
         return self.xyz[self.observed[view]]
 
     def save(self, path) -> None:
-        counts = np.array([len(o) for o in self.observed], dtype=np.int64)
-        flat = np.concatenate(self.observed) if self.observed else np.zeros(0, np.int64)
-        np.savez_compressed(path, xyz=self.xyz.astype(np.float32), counts=counts, indices=flat.astype(np.int64))
+        write_points_npz(path, self.xyz, self.observed)
 
     @classmethod
     def load(cls, path) -> SparsePoints:
-        with np.load(path) as data:
-            xyz, counts, flat = data["xyz"].astype(np.float64), data["counts"], data["indices"]
-        bounds = np.concatenate([[0], np.cumsum(counts)])
-        return cls(xyz, [flat[bounds[i]:bounds[i + 1]] for i in range(len(counts))])
+        return cls(*read_points_npz(Path(path)))
 
 
 def _features(scene: Scene, i: int, cfg: TriangulationConfig, sift) -> tuple[np.ndarray, np.ndarray]:

@@ -34,6 +34,11 @@ class BackboneConfig:
         regressor_levels: resolution levels of that U-Net (attention across views at the lowest).
         upsampler_channels: width of the DPT-style upsampler to full-resolution depth.
         point_feature_hidden: hidden width of the head producing each point's feature q_j.
+        sparse_depth_input: take the SfM points each view observes as an extra input (issue #17):
+            per stride-4 cell a soft one-hot over the D candidates at the nearest point's τ, plus
+            a presence mask, added to the regressor's features and to the depth logits by two
+            zero-initialised convolutions (so without points, or before training, the network
+            is the one without the input). Not in the paper.
     """
 
     cnn_channels: tuple[int, int, int] = (64, 96, 128)
@@ -48,6 +53,7 @@ class BackboneConfig:
     regressor_levels: int = 3
     upsampler_channels: int = 64
     point_feature_hidden: int = 128
+    sparse_depth_input: bool = False
 
 
 @dataclass(frozen=True)

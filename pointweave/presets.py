@@ -15,6 +15,8 @@ ray-to-point attention are the paper's exactly; only the backbone and the decode
 
 from __future__ import annotations
 
+import dataclasses
+
 from .config import AttentionConfig, BackboneConfig, DecoderConfig, ModelConfig
 from .errors import PointWeaveError
 from .options import PointBudget, RenderOptions
@@ -45,6 +47,7 @@ POINT_BUDGETS: dict[str, PointBudget] = {
     "paper": PointBudget(mode="off"),
     "cpu": PointBudget(mode="off", grid_step=2, detail_color=0.1),  # = budget.BUDGET_SETTINGS["adaptive"]
     "cpu-deep": PointBudget(mode="off", grid_step=2, detail_color=0.1),
+    "cpu-sparse": PointBudget(mode="off", grid_step=2, detail_color=0.1),
 }
 
 #: The paper's model: C = 32, R = 8, K = 20, stride 4, DepthSplat-small-sized backbone
@@ -85,7 +88,13 @@ CPU_DEEP = ModelConfig(
     backbone=CPU.backbone,
     decoder=DecoderConfig(width=32, enc_blocks=(2, 2), middle_blocks=4, dec_blocks=(2, 2)),
 )
-PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU, "cpu-deep": CPU_DEEP}
+# issue #17: ``cpu`` whose backbone also reads the SfM points each context view observes
+CPU_SPARSE = ModelConfig(
+    name="cpu-sparse",
+    backbone=dataclasses.replace(CPU.backbone, sparse_depth_input=True),
+    decoder=CPU.decoder,
+)
+PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU, "cpu-deep": CPU_DEEP, "cpu-sparse": CPU_SPARSE}
 
 
 def preset_names() -> list[str]:

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["DepthFit", "fit_scale_shift", "sample_depth", "align_point_set"]
+__all__ = ["DepthFit", "fit_scale_shift", "sample_depth", "align_point_set", "rasterize_sparse_depth"]
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,34 @@ def sample_depth(depth: Tensor, uv: Tensor) -> Tensor:
     grid = torch.stack([2 * uv[:, 0] / W - 1, 2 * uv[:, 1] / H - 1], dim=-1).view(1, 1, -1, 2)
     return F.grid_sample(depth.view(1, 1, H, W).float(), grid.float(), mode="bilinear",
                          align_corners=False).view(-1)
+
+
+def rasterize_sparse_depth(points: Tensor, K: Tensor, w2c: Tensor, height: int, width: int) -> Tensor:
+    """The z-depth of ``points`` ``(P, 3)`` in the camera ``K`` ``(3, 3)``, ``w2c`` ``(4, 4)`` as a
+    ``(height, width)`` map, 0 where no point falls (the backbone's sparse-depth input, issue #17).
+
+    Each point lands in the pixel holding its projection; where several do, the nearest is kept
+    (the one the view sees). Points behind the camera, outside the image or non-finite are dropped.
+    """
+    out = torch.zeros(height * width, dtype=torch.float32)
+    if points.numel() == 0:
+        return out.view(height, width)
+    pts = points.double()
+    cam = pts @ w2c[:3, :3].double().T + w2c[:3, 3].double()
+    z = cam[:, 2]
+    uvw = cam @ K.double().T
+    with torch.no_grad():
+        u = torch.floor(uvw[:, 0] / z)
+        v = torch.floor(uvw[:, 1] / z)
+    ok = torch.isfinite(u) & torch.isfinite(v) & (z > 1e-9) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    if not bool(ok.any()):
+        return out.view(height, width)
+    idx = (v[ok] * width + u[ok]).long()
+    nearest = torch.full((height * width,), float("inf"), dtype=torch.float64)
+    nearest.scatter_reduce_(0, idx, z[ok], reduce="amin")
+    hit = torch.isfinite(nearest)
+    out[hit] = nearest[hit].float()
+    return out.view(height, width)
 
 
 def _view_fit(points, b: int, v: int, sparse: Tensor, **fit_kwargs) -> DepthFit:

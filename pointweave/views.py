@@ -17,6 +17,8 @@ from torch import Tensor
 from .cameras import Cameras, crop_intrinsics, resize_intrinsics
 from .normalize import Similarity, normalize_poses
 from .scene import Scene
+from .scene_points import scene_view_points
+from .sparse_depth import rasterize_sparse_depth
 
 __all__ = ["Views", "prepare_views", "fit_image", "fit_intrinsics", "center_crop_box", "DEFAULT_NEAR", "DEFAULT_FAR"]
 
@@ -34,24 +36,28 @@ class Views:
         images: ``(B, V, 3, H, W)`` float RGB in [0, 1] (may be None for target-only cameras).
         cameras: :class:`Cameras` with batch shape ``(B, V)``.
         near, far: ``(B, V)`` z-depth bounds in the same frame.
+        sparse_depth: ``(B, V, H, W)`` z-depth of the SfM points each view observes, 0 where none
+            (:func:`~pointweave.sparse_depth.rasterize_sparse_depth`), or None: no points.
     """
 
     images: Tensor | None
     cameras: Cameras
     near: Tensor
     far: Tensor
+    sparse_depth: Tensor | None = None
 
     def to(self, *args, **kwargs) -> Views:
-        images = None if self.images is None else self.images.to(*args, **kwargs)
-        return Views(images, self.cameras.to(*args, **kwargs), self.near.to(*args, **kwargs),
-                     self.far.to(*args, **kwargs))
+        move = lambda t: None if t is None else t.to(*args, **kwargs)
+        return Views(move(self.images), self.cameras.to(*args, **kwargs), self.near.to(*args, **kwargs),
+                     self.far.to(*args, **kwargs), move(self.sparse_depth))
 
     def __getitem__(self, view_index) -> Views:
         """Select views along dimension V (keeps the batch dimension)."""
         images = None if self.images is None else self.images[:, view_index]
         cams = Cameras(self.cameras.K[:, view_index], self.cameras.w2c[:, view_index],
                        self.cameras.height, self.cameras.width)
-        return Views(images, cams, self.near[:, view_index], self.far[:, view_index])
+        sparse = None if self.sparse_depth is None else self.sparse_depth[:, view_index]
+        return Views(images, cams, self.near[:, view_index], self.far[:, view_index], sparse)
 
     @property
     def num_views(self) -> int:
@@ -97,6 +103,7 @@ def prepare_views(
     size: tuple[int, int] | None = None,
     normalize: bool = True,
     load_target_images: bool = True,
+    sparse_points: bool = True,
 ) -> tuple[Views, Views | None, Similarity]:
     """Scene views -> normalized context (and target) :class:`Views` with batch size 1.
 
@@ -106,6 +113,8 @@ def prepare_views(
         targets: optional target view indices.
         size: ``(H, W)`` working size; default: the first context view's size.
         normalize: apply LagerNVS normalization (disable only to study what it buys).
+        sparse_points: give the context Views the depth maps of the SfM points each view observes
+            (``sparse_depth``) when the Scene keeps points (:mod:`~pointweave.scene_points`).
     Returns:
         context Views, target Views (or None) and the world -> normalized Similarity.
     """
@@ -151,5 +160,11 @@ def prepare_views(
         return Views(stacked, cams, near_all[sl].unsqueeze(0), far_all[sl].unsqueeze(0))
 
     ctx = pack(slice(0, V), images[:V])
+    observed = scene_view_points(scene, list(context)) if sparse_points else None
+    if observed is not None:
+        # z is invariant to the normalization's rotation and shift; it divides by its scale
+        maps = [rasterize_sparse_depth(torch.from_numpy(pts), K_all[n], torch.from_numpy(scene.views[i].w2c), H, W)
+                for n, (i, pts) in enumerate(zip(context, observed, strict=True))]
+        ctx.sparse_depth = (torch.stack(maps) / sim.scale).unsqueeze(0)
     tgt = pack(slice(V, None), images[V:] if load_target_images else None) if targets else None
     return ctx, tgt, sim

@@ -103,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", nargs="+", type=int, default=[128, 256])
     p.add_argument("--max-entries", type=int, default=8)
     p.add_argument("--gap", type=int, default=2)
+    p.add_argument("--no-sparse-points", action="store_true",
+                   help="do not give a sparse-depth model the captures' SfM points (ablation)")
     p.add_argument("--curve", action="store_true", help="append the checkpoint's 128² mean to out/real_eval/curve")
     p.add_argument("--curve-label", default="fine-tuned")
     p.add_argument("-o", "--out", type=Path, default=CURVE_DIR / "latest")
@@ -127,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, dict]] = {}
     with torch.inference_mode():
         for size in args.sizes:
-            cfg_model = EvalConfig(size=(size, size), methods=("model",), grids=0)
+            cfg_model = EvalConfig(size=(size, size), methods=("model",), grids=0,
+                                   sparse_points=not args.no_sparse_points)
             cfg_near = EvalConfig(size=(size, size), methods=("nearest",), grids=0)
             rows_by = {name: [] for name in models}
             rows_near = []
@@ -147,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     step = checkpoint_step(args.checkpoint)
     columns = list(results)
     text = table(results, args.sizes, list(scenes), columns)
-    meta = {"checkpoint": args.checkpoint, "step": step, "captures": list(scenes), "sizes": args.sizes,
+    meta = {"checkpoint": args.checkpoint, "step": step, "sparse_points": not args.no_sparse_points,
+            "captures": list(scenes), "sizes": args.sizes,
             "max_entries": args.max_entries, "gap": args.gap, "seconds": seconds}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))

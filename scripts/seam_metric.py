@@ -55,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=size_type(), default=(320, 240), metavar="WxH")
     p.add_argument("--max-entries", type=int, default=8)
     p.add_argument("--band", type=int, default=3)
+    p.add_argument("--no-sparse-points", action="store_true",
+                   help="do not give a sparse-depth model the captures' SfM points (ablation)")
     p.add_argument("-o", "--out", type=Path, default=REPO / "out" / "seam")
     args = p.parse_args(argv)
 
@@ -80,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
             acc = {label: [0.0, 0, 0.0, 0] for label in models}
             crop_rows = None
             for entry in index.values():
-                ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(width, height))
+                ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(width, height),
+                                            sparse_points=not args.no_sparse_points)
                 gt = tgt.images[0]
                 row_imgs, row_bands = [gt], []
                 for label, model in models.items():

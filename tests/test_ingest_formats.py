@@ -30,6 +30,7 @@ from ingest.formats.transforms_json import import_transforms_json
 from ingest.report import REPORT_FILE
 from pointweave.errors import OutputExistsError
 from pointweave.scene import Scene
+from pointweave.scene_points import load_view_points
 
 QUIET = ImportOptions(progress=False)
 
@@ -177,6 +178,14 @@ def test_fern_is_forward_facing_with_points_inside_near_far(tmp_path):
         z = points @ view.w2c[2, :3] + view.w2c[2, 3]
         assert np.mean(z > 0) > 0.99
         assert np.mean((z > view.near * 0.9) & (z < view.far * 1.1)) > 0.95, view.name
+    # LLFF brings its bounds but no points: they are triangulated with the known poses (issue #17)
+    observed = load_view_points(tmp_path / "scene")
+    assert set(observed) == {v.name for v in scene.views}
+    for view in scene.views:
+        seen = observed[view.name]
+        assert len(seen) > 50, view.name
+        z = seen @ view.w2c[2, :3] + view.w2c[2, 3]
+        assert np.median(z) > view.near and np.median(z) < view.far
 
 
 @pytest.mark.shared_data
@@ -232,6 +241,11 @@ def test_colmap_text_model_keeps_poses_and_undistorts(tmp_path):
         depths = points @ w2c[2, :3] + w2c[2, 3]
         assert view.near <= depths.min() and view.far >= depths.max()
     assert report.details["undistorted_views"] == 3
+    # the model's tracks stay beside the Scene as its sparse points (issue #17), keyed by view
+    kept = load_view_points(tmp_path / "scene")
+    assert sorted(kept) == ["view1.png", "view2.png", "view3.png"]
+    for name in kept:
+        np.testing.assert_allclose(np.sort(kept[name], axis=0), np.sort(points, axis=0), atol=1e-6)
     # The pinhole camera replaces SIMPLE_RADIAL: same focal scale, image cropped to valid pixels.
     assert scene.views[0].K[0, 0] != K[0, 0] or scene.views[0].width != 96
     assert Scene.load(tmp_path / "scene").views[0].width == scene.views[0].width

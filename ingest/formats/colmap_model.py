@@ -209,4 +209,7 @@ def import_colmap(source: str | os.PathLike, out: str | os.PathLike, options: Im
     report.details["undistorted_views"] = undistorted
     provenance = {"importer": "colmap", "source": str(model), "images": str(root),
                   "options": {"working_size": options.working_size}}
-    return finish(posed, out, provenance, report, options, overwrite)
+    # the model's tracks are the Scene's sparse points (no triangulation needed)
+    seen = {img.name: pts for (img, _), pts in zip(present, visible, strict=True)}
+    view_points = {p.name: seen[p.name] for p in posed} if rec.num_points3D() else None
+    return finish(posed, out, provenance, report, options, overwrite, view_points=view_points)

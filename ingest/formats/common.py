@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pointweave.atomic import atomic_dir
 from pointweave.errors import ImageError
 from pointweave.images import image_size
@@ -103,8 +105,15 @@ def find_images_dir(root: Path, options: ImportOptions, candidates: Sequence[str
 
 
 def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict, report: IngestReport,
-           options: ImportOptions, overwrite: bool) -> tuple[Scene, IngestReport]:
-    """Write the Scene and its report into ``out`` atomically; returns the Scene rooted at ``out``."""
+           options: ImportOptions, overwrite: bool,
+           view_points: dict[str, np.ndarray] | None = None) -> tuple[Scene, IngestReport]:
+    """Write the Scene and its report into ``out`` atomically; returns the Scene rooted at ``out``.
+
+    Every Scene keeps sparse points beside it (``sparse_points.npz``, :mod:`pointweave.scene_points`):
+    ``view_points`` (``{PosedImage.name: (P, 3) world points it observes}``, a COLMAP model's tracks)
+    when the source has them, else points triangulated with the known poses (``options.triangulate``),
+    which also give near/far to the views without.
+    """
     report.images_registered = len(posed)
     with atomic_dir(out, overwrite=overwrite) as tmp:
         with report.stage("write"):
@@ -112,17 +121,29 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
                                 skip=report.skip)
         report.images_registered = len(scene)
         prefer_points = provenance.get("importer") in POINT_BOUNDS_OVER_DATASET
-        if options.triangulate and (prefer_points or any(v.near is None or v.far is None for v in scene.views)):
+        if view_points:
+            _save_view_points(scene, tmp, view_points)
+        elif options.triangulate:
             with report.stage("triangulate"):
                 _triangulate_near_far(scene, tmp, report, options, replace=prefer_points)
         report.save(tmp)
     return Scene.load(out), report
 
 
+def _save_view_points(scene: Scene, folder: Path, view_points: dict[str, np.ndarray]) -> None:
+    from pointweave.scene_points import POINTS_FILE, write_points_npz
+
+    empty = np.zeros((0, 3))
+    chunks = [np.asarray(view_points.get(v.name, empty), dtype=np.float64).reshape(-1, 3) for v in scene.views]
+    starts = np.cumsum([0] + [len(c) for c in chunks])
+    write_points_npz(folder / POINTS_FILE, np.concatenate(chunks),
+                     [np.arange(starts[i], starts[i + 1]) for i in range(len(chunks))])
+
+
 def _triangulate_near_far(scene: Scene, folder: Path, report: IngestReport, options: ImportOptions,
                           replace: bool = False) -> None:
-    """Near/far for the views without from points triangulated with the known poses; the points are
-    kept beside the Scene (``sparse_points.npz``)."""
+    """Points triangulated with the known poses, kept beside the Scene (``sparse_points.npz``); they give
+    near/far to the views without (to every view that sees enough of them with ``replace``)."""
     from ..triangulate import POINTS_FILE, fill_near_far, triangulate_known_poses
 
     points = triangulate_known_poses(scene, progress=options.progress)

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate points per ray (default: the preset's)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--no-normalize", action="store_true", help="skip LagerNVS normalization (ablation)")
+    parser.add_argument("--no-sparse-points", action="store_true",
+                        help="do not give a sparse-depth model (cpu-sparse) the Scenes' SfM points (ablation)")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
     parser.add_argument("--grids", type=number_in(int, 0, 1000), default=4,
                         help="PNG grids per scene (target | render | error)")
@@ -83,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
               "reported as null", file=sys.stderr)
     options = dataclasses.replace(info.options, K=args.K)  # the model's defaults, --point-budget, --k-min, --K
     cfg = EvalConfig(size=tuple(args.size), options=options, methods=tuple(args.methods),
-                     normalize=not args.no_normalize, grids=args.grids)
+                     normalize=not args.no_normalize, grids=args.grids,
+                     sparse_points=not getattr(args, "no_sparse_points", False))
     rows = []
     t0 = time.perf_counter()
     staging = out.with_name(f".{out.name}.partial")
@@ -97,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
                 "k_min": options.k_min, "decoder_precision": options.decoder_precision,
                 "point_budget": dataclasses.asdict(model.budget_for(options)),
-                "normalize": cfg.normalize, "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
+                "normalize": cfg.normalize, "sparse_points": cfg.sparse_points,
+                "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
                 "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
                 "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}
         write_outputs(staging, rows, summary, meta)

@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--targets", type=number_in(int, 1, 64), default=d.num_targets, help="target views per sample")
     parser.add_argument("--lr-renderer", type=number_in(float, 0, 1, low_open=True), default=d.lr_renderer)
     parser.add_argument("--lr-backbone", type=number_in(float, 0, 1), default=d.lr_backbone)
+    parser.add_argument("--lr-sparse", type=number_in(float, 0, 1), default=None,
+                        help="a preset with sparse_depth_input: learning rate of its two input convolutions "
+                             "(default: --lr-backbone's)")
     parser.add_argument("--warmup", type=number_in(int, 0, 10**9), default=d.warmup_steps)
     parser.add_argument("--grad-clip", type=number_in(float, 0, 1e6, low_open=True), default=d.grad_clip)
     parser.add_argument("--bf16", action="store_true", help="bf16 autocast")
@@ -65,6 +68,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --real-scenes: context views span this many steps of the view order")
     parser.add_argument("--real-flip", type=number_in(float, 0, 1), default=0.5,
                         help="with --real-scenes: flip probability")
+    parser.add_argument("--sparse-drop", type=number_in(float, 0, 1), default=0.3,
+                        help="a preset with sparse_depth_input (cpu-sparse): share of items shown no SfM points "
+                             "(default: %(default)s; procedural items get points simulated from their depth)")
+    parser.add_argument("--sparse-keep-min", type=number_in(float, 0, 1), default=0.2,
+                        help="a preset with sparse_depth_input: otherwise each point is kept with a probability "
+                             "drawn from [this, 1] (default: %(default)s)")
     parser.add_argument("--workers", type=number_in(int, 0, 256), default=d.num_workers,
                         help="data-loader workers (single-threaded)")
     parser.add_argument("--checkpoint-every", type=number_in(int, 1, 10**9), default=d.checkpoint_every)
@@ -205,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
         preset=args.preset, out_dir=args.out, steps=args.steps, batch_size=args.batch_size,
         image_size=tuple(args.size), num_context=args.context, num_targets=args.targets,
-        lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, warmup_steps=args.warmup,
+        lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, lr_sparse=getattr(args, "lr_sparse", None),
+        warmup_steps=args.warmup,
         grad_clip=args.grad_clip, bf16=args.bf16, perceptual_weight=args.perceptual_weight,
         depth_weight=args.depth_weight, gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
         checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
@@ -215,6 +225,12 @@ def run(args: argparse.Namespace) -> int:
     model_cfg = _with_validity_ramp(get_preset(cfg.preset), args, cfg)
     model = PointWeave(model_cfg)
     dataset = _dataset(args, cfg.image_size)
+    if model_cfg.backbone.sparse_depth_input:
+        from pipelines.training.sparse_aug import SparseAugment, SparseDepthDataset
+
+        dataset = SparseDepthDataset(dataset, SparseAugment(drop_all=getattr(args, "sparse_drop", 0.3),
+                                                            keep_min=getattr(args, "sparse_keep_min", 0.2),
+                                                            seed=cfg.seed))
     rank = dist.get_rank() if dist.is_initialized() else 0
     world = dist.get_world_size() if dist.is_initialized() else 1
     if cfg.num_workers > 0:

@@ -51,6 +51,7 @@ class EvalConfig:
     methods: tuple[str, ...] = METHODS
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
+    sparse_points: bool = True         # give a sparse-depth backbone the Scene's SfM points (issue #17)
 
 
 def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:
@@ -137,7 +138,8 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
     grids_written = 0
     for key, entry in tqdm(index.items(), desc=f"eval {scene_name}", unit="entry", leave=False):
         context, targets = entry["context"], entry["target"]
-        ctx, tgt, _ = prepare_views(scene, context, targets, size=cfg.size, normalize=cfg.normalize)
+        ctx, tgt, _ = prepare_views(scene, context, targets, size=cfg.size, normalize=cfg.normalize,
+                                    sparse_points=cfg.sparse_points)
         ctx, tgt = ctx.to(device), tgt.to(device)
         gt = tgt.images[0]  # (T, 3, H, W)
         renders: dict[str, torch.Tensor] = {}

@@ -73,6 +73,7 @@ class Example:
     scale: float
     regime: str
     item_id: int
+    context_sparse: Tensor | None = None  # (V, H, W) SfM-point z-depth, 0 = none (pipelines.training.sparse_aug)
 
 
 @dataclass
@@ -144,7 +145,8 @@ def flip_example(e: Example) -> Example:
     flip = lambda t: None if t is None else t.flip(-1)
     return dataclasses.replace(
         e, context_images=flip(e.context_images), context_K=K_(e.context_K), context_w2c=F @ e.context_w2c @ F,
-        context_depth=flip(e.context_depth), target_images=flip(e.target_images), target_K=K_(e.target_K),
+        context_depth=flip(e.context_depth), context_sparse=flip(e.context_sparse),
+        target_images=flip(e.target_images), target_K=K_(e.target_K),
         target_w2c=F @ e.target_w2c @ F, target_depth=flip(e.target_depth))
 
 
@@ -165,7 +167,7 @@ def collate(examples: Sequence[Example]) -> Batch:
     H, W = first.context_images.shape[-2:]
     stack = lambda attr: torch.stack([getattr(e, attr) for e in examples])
     context = Views(stack("context_images"), Cameras(stack("context_K"), stack("context_w2c"), H, W),
-                    stack("context_near"), stack("context_far"))
+                    stack("context_near"), stack("context_far"), _stack_depth(examples, "context_sparse"))
     return Batch(context=context, target_cameras=Cameras(stack("target_K"), stack("target_w2c"), H, W),
                  target_images=stack("target_images"), target_near=stack("target_near"),
                  target_far=stack("target_far"), target_depth=_stack_depth(examples, "target_depth"),
@@ -362,7 +364,7 @@ class SceneDataset(Dataset):
             target_w2c=torch.zeros(0, 4, 4) if empty else tgt.cameras.w2c[0],
             target_near=torch.zeros(0) if empty else tgt.near[0], target_far=torch.zeros(0) if empty else tgt.far[0],
             target_depth=depths(targets) if targets else None, scale=float(sim.scale), regime="scene",
-            item_id=int(item_id))
+            item_id=int(item_id), context_sparse=None if ctx.sparse_depth is None else ctx.sparse_depth[0])
         return flip_example(example) if rng.random() < self.flip_probability else example
 
 

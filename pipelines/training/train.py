@@ -64,6 +64,7 @@ class TrainConfig:
     num_targets: int = 2
     lr_renderer: float = 2e-4           # paper: 2e-4 (attention + decoder)
     lr_backbone: float = 2e-4           # paper: 2e-5 from a pretrained ReSplat; from scratch it must learn faster
+    lr_sparse: float | None = None      # the sparse-depth input's convolutions (None: lr_backbone); not in the paper
     weight_decay: float = 0.01
     warmup_steps: int = 500
     min_lr_ratio: float = 0.05
@@ -111,13 +112,22 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 def param_groups(model: nn.Module, cfg: TrainConfig) -> list[dict[str, Any]]:
-    """Backbone parameters (names starting ``backbone``) get ``lr_backbone``; the rest ``lr_renderer``."""
-    backbone, renderer = [], []
+    """Backbone parameters (names starting ``backbone``) get ``lr_backbone``; the rest ``lr_renderer``.
+
+    With ``lr_sparse`` the sparse-depth input's convolutions (``backbone.sparse_*``, zero at the start of
+    a fine-tune from weights without them) get a group of their own at that rate.
+    """
+    backbone, renderer, sparse = [], [], []
     for name, param in model.named_parameters():
         if not param.requires_grad:
             continue
-        (backbone if name.split(".")[0] == "backbone" else renderer).append(param)
+        if cfg.lr_sparse is not None and name.startswith("backbone.sparse_"):
+            sparse.append(param)
+        else:
+            (backbone if name.split(".")[0] == "backbone" else renderer).append(param)
     groups = []
+    if sparse:
+        groups.append({"params": sparse, "lr": cfg.lr_sparse, "name": "sparse"})
     if backbone:
         groups.append({"params": backbone, "lr": cfg.lr_backbone, "name": "backbone"})
     if renderer:

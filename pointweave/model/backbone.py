@@ -523,11 +523,39 @@ class DepthBackbone(nn.Module):
         q_in = Fc + ch + 3 * stride * stride + 2
         self.point_head = nn.Sequential(nn.Conv2d(q_in, hid, 3, padding=1), nn.GELU(),
                                         nn.Conv2d(hid, point_dim, 3, padding=1))
+        if cfg.sparse_depth_input:
+            self.sparse_features = nn.Conv2d(D + 1, ch, 3, padding=1)
+            self.sparse_logits = nn.Conv2d(D + 1, D, 3, padding=1)
+            for conv in (self.sparse_features, self.sparse_logits):
+                nn.init.zeros_(conv.weight)
+                nn.init.zeros_(conv.bias)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, images: Tensor, cameras: Cameras, near: Tensor, far: Tensor) -> BackboneOutput:
-        """images ``(B, V, 3, H, W)`` in [0, 1], cameras ``(B, V)``, near/far ``(B, V)``."""
+    def sparse_prior(self, sparse_depth: Tensor | None, near: Tensor, far: Tensor, shape: tuple[int, ...]) -> Tensor:
+        """``(B·V, D + 1, h, w)``: per stride-4 cell a Gaussian over the D candidates (σ = one
+        candidate) at the τ of the nearest sparse point in the cell, and the cell's presence mask;
+        all zero without points. ``sparse_depth`` ``(B, V, H, W)`` (0 = none) or None."""
+        B, V, H, W = shape
+        s, D = self.stride, self.cfg.num_depth_candidates
+        h, w = H // s, W // s
+        if sparse_depth is None:
+            return torch.zeros(B * V, D + 1, h, w, device=near.device)
+        z = sparse_depth.reshape(B * V, 1, H, W).float()
+        present = torch.isfinite(z) & (z > 0)
+        inverse = torch.where(present, 1.0 / z.clamp_min(1e-30), torch.zeros_like(z))
+        nearest = F.max_pool2d(inverse, s)  # the cell's largest inverse depth is its nearest point
+        mask = (nearest > 0).float()
+        tau = tau_from_depth(1.0 / nearest.clamp_min(1e-30), near.reshape(B * V, 1, 1, 1),
+                             far.reshape(B * V, 1, 1, 1), self.cfg.depth_sampling).clamp(0.0, 1.0)
+        k = torch.arange(D, device=z.device, dtype=torch.float32).view(1, D, 1, 1)
+        prior = torch.exp(-0.5 * (tau * (D - 1) - k) ** 2) * mask
+        return torch.cat([prior, mask], dim=1)
+
+    def forward(self, images: Tensor, cameras: Cameras, near: Tensor, far: Tensor,
+                sparse_depth: Tensor | None = None) -> BackboneOutput:
+        """images ``(B, V, 3, H, W)`` in [0, 1], cameras ``(B, V)``, near/far ``(B, V)``;
+        ``sparse_depth`` ``(B, V, H, W)`` (0 = no point), used when the config takes it."""
         B, V, _, H, W = images.shape
         s = self.stride
         h, w = H // s, W // s
@@ -547,8 +575,13 @@ class DepthBackbone(nn.Module):
 
         reg_in = torch.cat([cost.reshape(B * V, D, h, w).to(mv.dtype), quarter, mv.reshape(B * V, Fc, h, w)], 1)
         feat = self.regressor_in(reg_in)
+        prior = self.sparse_prior(sparse_depth, near, far, (B, V, H, W)) if cfg.sparse_depth_input else None
+        if prior is not None:
+            feat = feat + self.sparse_features(prior.to(feat.dtype))
         feat = self.regressor_out(self.unet(feat, V)) + self.regressor_residual(reg_in)
         logits = self.depth_head(feat).float()
+        if prior is not None:
+            logits = logits + self.sparse_logits(prior.to(feat.dtype)).float()
         match_prob = torch.softmax(logits, dim=1)  # (BV, D, h, w)
         tau4 = (match_prob * tau_k.view(1, D, 1, 1)).sum(1, keepdim=True)  # soft-argmax in τ
         conf = match_prob.max(dim=1, keepdim=True).values

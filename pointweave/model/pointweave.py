@@ -128,7 +128,8 @@ class PointWeave(nn.Module):
         """Context views (normalized frame) -> :class:`PointSet`. Runs once per scene.
 
         ``context.images`` ``(B, V, 3, H, W)`` with V ≥ 2 and H, W multiples of the stride;
-        ``context.cameras`` batch ``(B, V)``; ``context.near/far`` ``(B, V)``. ``options.point_budget``
+        ``context.cameras`` batch ``(B, V)``; ``context.near/far`` ``(B, V)``; ``context.sparse_depth``
+        ``(B, V, H, W)`` or None (read only by a backbone with ``sparse_depth_input``). ``options.point_budget``
         (None: the model's default) thins the points at the end.
         """
         images = context.images
@@ -147,7 +148,10 @@ class PointWeave(nn.Module):
         far = context.far.to(images.device, torch.float32)
         if not bool(((near > 0) & (far > near)).all()):
             raise PointWeaveError("need 0 < near < far for every context view")
-        out = self.backbone(images, cams, near, far)
+        sparse = context.sparse_depth
+        if sparse is not None and tuple(sparse.shape) != (B, V, H, W):
+            raise PointWeaveError(f"context sparse_depth has shape {tuple(sparse.shape)}, expected {(B, V, H, W)}")
+        out = self.backbone(images, cams, near, far, None if sparse is None else sparse.to(images.device))
         h, w = H // s, W // s
         mode = self.cfg.backbone.depth_sampling
         depth_pts = depth_from_tau(out.tau_points, near[..., None, None], far[..., None, None], mode)

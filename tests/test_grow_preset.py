@@ -1,4 +1,4 @@
-"""scripts/grow_decoder.py: a deeper-decoder model grown from cpu weights renders exactly what they render."""
+"""scripts/grow_preset.py: a deeper-decoder model grown from cpu weights renders exactly what they render."""
 
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ from pointweave.model import PointWeave
 from pointweave.model.synthetic import toy_views
 from pointweave.presets import get_preset
 
-_SCRIPT = Path(__file__).parents[1] / "scripts" / "grow_decoder.py"
-_SPEC = importlib.util.spec_from_file_location("grow_decoder", _SCRIPT)
-grow_decoder = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(grow_decoder)
+_SCRIPT = Path(__file__).parents[1] / "scripts" / "grow_preset.py"
+_SPEC = importlib.util.spec_from_file_location("grow_preset", _SCRIPT)
+grow_preset = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(grow_preset)
 
 
 def _trained_looking_cpu(path):
@@ -33,7 +33,7 @@ def _trained_looking_cpu(path):
 
 def test_grown_model_renders_the_same_and_has_more_decoder(tmp_path):
     source = _trained_looking_cpu(tmp_path / "cpu.pt").eval()
-    grown, cfg, new = grow_decoder.grow(tmp_path / "cpu.pt", "cpu-deep")
+    grown, cfg, new = grow_preset.grow(tmp_path / "cpu.pt", "cpu-deep")
     grown.eval()
     assert cfg.name == "cpu-deep" and new and all(".decoder." in f".{k}" or k.startswith("decoder") for k in new)
     assert sum(p.numel() for p in grown.parameters()) > sum(p.numel() for p in source.parameters())
@@ -48,4 +48,4 @@ def test_grown_model_renders_the_same_and_has_more_decoder(tmp_path):
 def test_growing_into_a_shallower_preset_is_one_line(tmp_path):
     _trained_looking_cpu(tmp_path / "cpu.pt")
     with pytest.raises(PointWeaveError, match="grow only into a preset with the widths of .cpu."):
-        grow_decoder.grow(tmp_path / "cpu.pt", "paper")
+        grow_preset.grow(tmp_path / "cpu.pt", "paper")

@@ -1,11 +1,15 @@
-"""Turn weights of one preset into weights of a deeper-decoder preset that render exactly the same.
+"""Turn weights of one preset into weights of a larger preset that render exactly the same.
 
-NAFNet blocks are residual with zero-initialised scales (β = γ = 0), so a block added to a level is an
-identity until training moves it. Every tensor of the source checkpoint is copied; the blocks the target
-preset has beyond the source's keep their fresh initialisation (identities). The validity ramp of the
-source is kept. Used for the capacity study of issue #17 (``cpu`` -> ``cpu-deep``):
+Two ways a preset grows, both starting as an identity until training moves them:
+- a deeper decoder (``cpu`` -> ``cpu-deep``): NAFNet blocks are residual with zero-initialised scales
+  (β = γ = 0), so a block added to a level changes nothing;
+- the sparse-depth input (``cpu`` -> ``cpu-sparse``): its two convolutions are zero-initialised, so the
+  SfM points add nothing to the regressor features and depth logits.
+Every tensor of the source checkpoint is copied; the new ones keep their fresh initialisation. The
+validity ramp of the source is kept. Used by issue #17's capacity and sparse-depth studies:
 
-    .venv/bin/python scripts/grow_decoder.py pointweave/weights/cpu.pt --preset cpu-deep -o runs/cpu_deep_init.pt
+    .venv/bin/python scripts/grow_preset.py pointweave/weights/cpu.pt --preset cpu-deep -o runs/cpu_deep_init.pt
+    .venv/bin/python scripts/grow_preset.py pointweave/weights/cpu.pt --preset cpu-sparse -o runs/cpu_sparse_init.pt
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ def grow(source: str | Path, preset: str, seed: int = 0) -> tuple[PointWeave, Mo
                                                              validity_ramp=src_cfg.decoder.validity_ramp))
     torch.manual_seed(seed)
     model = PointWeave(cfg)
-    fix = f"grow only into a preset with the widths of {payload['preset']!r} and at least its depth"
+    fix = f"grow only into a preset with the widths of {payload['preset']!r} and at least its depth and inputs"
     try:
         result = model.load_state_dict(payload["model"], strict=False)
     except RuntimeError as exc:  # a size mismatch: another width
@@ -46,6 +50,8 @@ def grow(source: str | Path, preset: str, seed: int = 0) -> tuple[PointWeave, Mo
     for key in result.missing_keys:
         if key.endswith((".beta", ".gamma")) and state[key].abs().max() != 0:
             raise PointWeaveError(f"{key}: a new block's residual scale is not zero, the grown model would differ")
+        if key.startswith("backbone.sparse_") and state[key].abs().max() != 0:
+            raise PointWeaveError(f"{key}: a new sparse-depth convolution is not zero, the grown model would differ")
     return model, cfg, list(result.missing_keys)
 
 
@@ -58,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         model, cfg, new = grow(args.source, args.preset)
     except PointWeaveError as exc:
-        print(f"grow_decoder: {exc}", file=sys.stderr)
+        print(f"grow_preset: {exc}", file=sys.stderr)
         return 2
     save_checkpoint(args.out, model.state_dict(), cfg.name, cfg.to_dict(),
                     provenance={"grown_from": str(args.source), "new_tensors": len(new)})
