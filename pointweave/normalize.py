@@ -4,10 +4,20 @@ LagerNVS (``data/normalization.py::normalize_extrinsics``): the first context ca
 becomes the identity; the scene scale is 1.35 x the largest distance of any context
 camera from camera 0 (targets excluded); every view, targets too, has its
 translation divided by that scale. Depths, near and far divide by the same scale.
+
+One guard beyond LagerNVS: when the context cameras barely move against the distance of what they
+see (a phone turning on the spot, two near-duplicate video frames), that scale puts every surface
+hundreds of units away, far outside the depths the renderer's encodings and cues were trained on
+(procedural near 0.3–7). Given the context views' near bounds, the scale then grows until the
+nearest context near is :data:`MAX_NORMALIZED_NEAR` (the cameras lie closer together than 1/1.35;
+depth from the plane sweep is unchanged, since it scales with the cameras). Measured in the README
+("Scale guard").
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -18,8 +28,9 @@ from .errors import DegenerateCamerasError
 
 CAMERA_SCALE_MULTIPLIER = 1.35
 MIN_RELATIVE_BASELINE = 1e-3
+MAX_NORMALIZED_NEAR = 4.0
 
-__all__ = ["Similarity", "normalize_poses", "CAMERA_SCALE_MULTIPLIER"]
+__all__ = ["Similarity", "normalize_poses", "CAMERA_SCALE_MULTIPLIER", "MAX_NORMALIZED_NEAR"]
 
 
 @dataclass
@@ -93,6 +104,8 @@ def normalize_poses(
     w2c_context: Tensor,
     w2c_targets: Tensor | None = None,
     names: list[str] | None = None,
+    context_near: Sequence[float | None] | None = None,
+    max_near: float | None = MAX_NORMALIZED_NEAR,
 ) -> tuple[Tensor, Tensor | None, Similarity]:
     """Normalize context (and target) cameras as LagerNVS does.
 
@@ -100,6 +113,9 @@ def normalize_poses(
         w2c_context: ``(V, 4, 4)`` world-to-camera of the context views, view 0 first.
         w2c_targets: optional ``(T, 4, 4)`` target views, transformed alongside.
         names: optional view names, used in error messages (context first, then targets).
+        context_near: the context views' near bounds in the input world (None entries: unknown);
+            with ``max_near`` they cap the normalized depth (the module docstring's guard).
+        max_near: the largest normalized near the guard allows (None: LagerNVS exactly).
     Returns:
         normalized context ``(V, 4, 4)``, normalized targets ``(T, 4, 4)`` or None, and the
         :class:`Similarity` mapping the input world to the normalized frame.
@@ -133,6 +149,9 @@ def normalize_poses(
                 f"{MIN_RELATIVE_BASELINE:g} of the scene extent ({extent:.3g}); pick context views "
                 f"that are farther apart")
         scale = CAMERA_SCALE_MULTIPLIER * dist_from_0.max().item()
+    known = [float(n) for n in (context_near or []) if n is not None and math.isfinite(float(n)) and n > 0]
+    if max_near is not None and len(known) == V and min(known) / scale > max_near:
+        scale = min(known) / max_near
     sim = Similarity(R0.clone(), t0.clone(), scale)
     ctx = sim.w2c_to_normalized(work).to(dtype)
     tgt = None if w2c_targets is None else sim.w2c_to_normalized(w2c_targets.to(torch.float64)).to(

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from .cameras import Cameras, crop_intrinsics, resize_intrinsics
-from .normalize import Similarity, normalize_poses
+from .normalize import MAX_NORMALIZED_NEAR, Similarity, normalize_poses
 from .scene import Scene
 from .scene_points import scene_view_points
 from .sparse_depth import rasterize_sparse_depth
@@ -104,6 +104,7 @@ def prepare_views(
     normalize: bool = True,
     load_target_images: bool = True,
     sparse_points: bool = True,
+    max_near: float | None = MAX_NORMALIZED_NEAR,
 ) -> tuple[Views, Views | None, Similarity]:
     """Scene views -> normalized context (and target) :class:`Views` with batch size 1.
 
@@ -113,6 +114,8 @@ def prepare_views(
         targets: optional target view indices.
         size: ``(H, W)`` working size; default: the first context view's size.
         normalize: apply LagerNVS normalization (disable only to study what it buys).
+        max_near: the normalization's depth guard (:func:`~pointweave.normalize.normalize_poses`;
+            None: LagerNVS exactly).
         sparse_points: give the context Views the depth maps of the SfM points each view observes
             (``sparse_depth``) when the Scene keeps points (:mod:`~pointweave.scene_points`).
     Returns:
@@ -128,7 +131,9 @@ def prepare_views(
     names = [scene.views[i].name for i in all_idx]
     V = len(context)
     if normalize:
-        w2c_ctx, w2c_tgt, sim = normalize_poses(w2c[:V], w2c[V:] if targets else None, names)
+        w2c_ctx, w2c_tgt, sim = normalize_poses(w2c[:V], w2c[V:] if targets else None, names,
+                                                context_near=[scene.views[i].near for i in context],
+                                                max_near=max_near)
         w2c_all = w2c_ctx if w2c_tgt is None else torch.cat([w2c_ctx, w2c_tgt])
     else:
         sim = Similarity.identity()

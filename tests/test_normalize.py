@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pointweave.cameras import camera_centers, project
 from pointweave.errors import DegenerateCamerasError
-from pointweave.normalize import CAMERA_SCALE_MULTIPLIER, Similarity, normalize_poses
+from pointweave.normalize import CAMERA_SCALE_MULTIPLIER, MAX_NORMALIZED_NEAR, Similarity, normalize_poses
 
 
 def _rig(n: int, seed: int) -> torch.Tensor:
@@ -92,3 +92,32 @@ def test_single_context_view_keeps_scale():
     ctx, tgt, sim = normalize_poses(w2c[:1], w2c[1:])
     assert sim.scale == 1.0
     assert torch.allclose(ctx[0], torch.eye(4, dtype=torch.float64), atol=1e-12)
+
+
+@given(log_ratio=st.floats(-3, 6), log_scale=st.floats(-4, 4), seed=st.integers(0, 2**16),
+       spread=st.floats(1.0, 3.0))
+def test_depth_guard_caps_the_normalized_near_at_any_world_scale(log_ratio, log_scale, seed, spread):
+    """A rig whose nearest surface lies 10^log_ratio camera extents away: the guard rescales only when
+    LagerNVS would put it beyond MAX_NORMALIZED_NEAR, and the result is still a similarity of the world."""
+    w2c = _rig(3, seed)
+    s = 10.0 ** log_scale
+    w2c = _move_world(w2c, np.eye(3), np.zeros(3), s)
+    raw = camera_centers(w2c)
+    lager = CAMERA_SCALE_MULTIPLIER * (raw - raw[0]).norm(dim=-1).max().item()
+    near = [lager * 10.0 ** log_ratio * f for f in (1.0, spread, spread ** 2)]
+    ctx, _, sim = normalize_poses(w2c, context_near=near)
+    plain_ctx, _, plain = normalize_poses(w2c)
+    normalized_near = min(near) / sim.scale
+    assert normalized_near <= MAX_NORMALIZED_NEAR * (1 + 1e-9)
+    assert sim.scale >= plain.scale * (1 - 1e-12)
+    if min(near) / plain.scale <= MAX_NORMALIZED_NEAR:
+        assert sim.scale == plain.scale and torch.equal(ctx, plain_ctx)
+    else:
+        assert normalized_near == pytest.approx(MAX_NORMALIZED_NEAR, rel=1e-9)
+    # rotations are those of LagerNVS; translations shrink by the extra factor, so projections agree
+    assert torch.allclose(ctx[:, :3, :3], plain_ctx[:, :3, :3], atol=1e-12)
+    assert torch.allclose(ctx[:, :3, 3] * sim.scale, plain_ctx[:, :3, 3] * plain.scale, rtol=1e-9, atol=1e-9 * s)
+    # an unknown near (or the guard off) leaves LagerNVS exactly
+    unknown, _, sim_unknown = normalize_poses(w2c, context_near=[near[0], None, near[2]])
+    off, _, sim_off = normalize_poses(w2c, context_near=near, max_near=None)
+    assert sim_unknown.scale == plain.scale and sim_off.scale == plain.scale
