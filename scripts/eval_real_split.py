@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes[Path(raw).name] = scene_for(Path(raw), REPO / "out" / ".pointweave_scenes")
     models = {}
     if not args.no_shipped:
-        models["shipped"] = load_model("cpu")[0]
+        models["shipped"] = load_model()[0]
     if args.checkpoint:
         models[args.curve_label] = load_model(None, args.checkpoint)[0]
     if not models and args.no_nearest:

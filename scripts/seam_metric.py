@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     models = {}
     for spec in args.models:
         label, _, path = spec.partition("=")
-        models[label] = load_model("cpu")[0] if label == "shipped" and not path else load_model(None, path)[0]
+        models[label] = load_model()[0] if label == "shipped" and not path else load_model(None, path)[0]
     t0 = time.perf_counter()
     results: dict[str, dict[str, dict]] = {label: {} for label in models}
     (args.out / "crops").mkdir(parents=True, exist_ok=True)

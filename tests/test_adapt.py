@@ -52,7 +52,7 @@ def test_too_few_views_outside_the_holdout_is_refused(scene_dir):
 def test_adapt_command_writes_a_loadable_checkpoint(scene_dir, tmp_path, capsys):
     from pipelines.cli import main
     from pointweave.checkpoint import load_checkpoint
-    from pointweave.pretrained import load_model
+    from pointweave.pretrained import DEFAULT_PRESET, load_model
 
     out = tmp_path / "adapted.pt"
     assert main(["adapt", str(scene_dir), "-o", str(out), "--untrained", "--size", "32x32", "--max-steps", "1",
@@ -62,7 +62,7 @@ def test_adapt_command_writes_a_loadable_checkpoint(scene_dir, tmp_path, capsys)
     payload = load_checkpoint(out)
     assert payload["provenance"]["adapted_on"].endswith("scene")
     model, info = load_model(checkpoint=out)
-    assert info.trained and info.preset == "cpu"
+    assert info.trained and info.preset == DEFAULT_PRESET
     assert main(["adapt", str(scene_dir), "-o", str(out), "--untrained", "--max-steps", "1"]) == 2
     assert "already exists" in capsys.readouterr().err
 

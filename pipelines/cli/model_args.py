@@ -67,7 +67,9 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
     """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
     train or render already-encoded points), ``k_min`` adds ``--k-min`` (commands that render)."""
     group = parser.add_argument_group("model")
-    group.add_argument("--preset", default=None, help="model preset (default: the checkpoint's, else cpu)")
+    group.add_argument("--preset", default=None,
+                       help="model preset (default: the checkpoint's, else cpu-sparse, the shipped default; "
+                            "cpu: the stage-5 weights, without the SfM-point input)")
     group.add_argument("--checkpoint", default=None,
                        help="weights from `pointweave train` (default: pointweave/weights/<preset>.pt when shipped)")
     group.add_argument("--untrained", action="store_true",
