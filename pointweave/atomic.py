@@ -15,7 +15,16 @@ from pathlib import Path
 
 from .errors import OutputExistsError
 
-__all__ = ["atomic_file", "atomic_dir", "check_output"]
+__all__ = ["atomic_file", "atomic_dir", "check_output", "was_committed"]
+
+# Outputs this process has renamed into place: a job interrupted after its output is complete (a SIGTERM
+# while it prints its report) can then say so instead of claiming that nothing was written.
+_COMMITTED: set[Path] = set()
+
+
+def was_committed(path: str | os.PathLike) -> bool:
+    """Whether this process has completed ``path`` with :func:`atomic_file` or :func:`atomic_dir`."""
+    return Path(path).resolve() in _COMMITTED
 
 
 def _umask() -> int:
@@ -56,6 +65,7 @@ def atomic_file(path: str | os.PathLike, overwrite: bool = True, suffix: str | N
         if tmp_path.exists():
             _publish_mode(tmp_path, directory=False)
         os.replace(tmp_path, path)
+        _COMMITTED.add(path.resolve())
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
@@ -80,6 +90,7 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pat
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp_path, path)
+        _COMMITTED.add(path.resolve())
     except BaseException:
         shutil.rmtree(tmp_path, ignore_errors=True)
         raise

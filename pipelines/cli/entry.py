@@ -14,10 +14,13 @@ import signal
 import sys
 import threading
 
+from pointweave.atomic import was_committed
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
 COMMANDS = ("info", "ingest", "flythrough", "view", "export-ply", "render", "train", "eval", "adapt", "bench")
+# commands whose whole result is the one folder or file ``args.output``: done once it is renamed into place
+ONE_OUTPUT_COMMANDS = ("ingest",)
 
 
 # Disk full, quota, read-only file system, no permission: the user's fix, not a bug to trace.
@@ -88,6 +91,11 @@ def _dispatch(args: argparse.Namespace) -> int:
               "output location (nothing was left half-written)", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:
+        output = getattr(args, "output", None)
+        if args.command in ONE_OUTPUT_COMMANDS and output is not None and was_committed(output):
+            # the signal came after the one output was renamed into place (while the report printed)
+            print(f"pointweave {args.command}: interrupted after {output} was complete; it is kept", file=sys.stderr)
+            return 0
         # The trainer says where it checkpointed; other jobs have removed their partial outputs.
         detail = str(err) or "partial outputs were removed"
         print(f"pointweave {args.command}: interrupted; {detail}", file=sys.stderr)
