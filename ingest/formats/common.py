@@ -111,8 +111,8 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
 
     Every Scene keeps sparse points beside it (``sparse_points.npz``, :mod:`pointweave.scene_points`):
     ``view_points`` (``{PosedImage.name: (P, 3) world points it observes}``, a COLMAP model's tracks)
-    when the source has them, else points triangulated with the known poses (``options.triangulate``),
-    which also give near/far to the views without.
+    when the source has them and they bound every view, else points triangulated with the known poses
+    (``options.triangulate``), which also give near/far to the views without.
     """
     report.images_registered = len(posed)
     with atomic_dir(out, overwrite=overwrite) as tmp:
@@ -121,9 +121,10 @@ def finish(posed: Sequence[PosedImage], out: str | os.PathLike, provenance: dict
                                 skip=report.skip)
         report.images_registered = len(scene)
         prefer_points = provenance.get("importer") in POINT_BOUNDS_OVER_DATASET
-        if view_points:
+        unbounded = any(v.near is None or v.far is None for v in scene.views)
+        if view_points and not unbounded:
             _save_view_points(scene, tmp, view_points)
-        elif options.triangulate:
+        elif options.triangulate:  # also when a view sees none of the source's points: it needs near/far
             with report.stage("triangulate"):
                 _triangulate_near_far(scene, tmp, report, options, replace=prefer_points)
         report.save(tmp)
