@@ -15,16 +15,33 @@ from pathlib import Path
 
 from .errors import OutputExistsError
 
-__all__ = ["atomic_file", "atomic_dir", "check_output", "was_committed"]
+__all__ = ["atomic_file", "atomic_dir", "check_output", "was_committed", "committed_count", "committed_since"]
 
 # Outputs this process has renamed into place: a job interrupted after its output is complete (a SIGTERM
 # while it prints its report) can then say so instead of claiming that nothing was written.
-_COMMITTED: set[Path] = set()
+# A dict keeps them in the order they were completed (a multi-output job names what it kept).
+_COMMITTED: dict[Path, None] = {}
 
 
 def was_committed(path: str | os.PathLike) -> bool:
     """Whether this process has completed ``path`` with :func:`atomic_file` or :func:`atomic_dir`."""
     return Path(path).resolve() in _COMMITTED
+
+
+def committed_count() -> int:
+    """How many outputs this process has completed so far: a mark for :func:`committed_since`."""
+    return len(_COMMITTED)
+
+
+def committed_since(mark: int) -> list[Path]:
+    """The outputs completed after ``mark`` (from :func:`committed_count`), in completion order."""
+    return list(_COMMITTED)[mark:]
+
+
+def _record(path: Path) -> None:
+    resolved = path.resolve()
+    _COMMITTED.pop(resolved, None)  # re-completing moves it to the end
+    _COMMITTED[resolved] = None
 
 
 def _umask() -> int:
@@ -65,7 +82,7 @@ def atomic_file(path: str | os.PathLike, overwrite: bool = True, suffix: str | N
         if tmp_path.exists():
             _publish_mode(tmp_path, directory=False)
         os.replace(tmp_path, path)
-        _COMMITTED.add(path.resolve())
+        _record(path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
@@ -90,7 +107,7 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pat
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp_path, path)
-        _COMMITTED.add(path.resolve())
+        _record(path)
     except BaseException:
         shutil.rmtree(tmp_path, ignore_errors=True)
         raise

@@ -44,3 +44,29 @@ def test_other_interrupts_still_exit_130(tmp_path, capsys, command, commit):
     args, _ = _job(tmp_path, command, commit)
     assert entry._dispatch(args) == 130
     assert "interrupted" in capsys.readouterr().err
+
+
+def test_an_interrupted_multi_output_job_names_the_outputs_it_completed(tmp_path, capsys):
+    video, sheet = tmp_path / "fly.mp4", tmp_path / "fly_sheet.png"
+
+    def run(args):
+        with atomic_file(video) as tmp:
+            tmp.write_bytes(b"video")
+        with atomic_file(sheet) as tmp:  # interrupted while the second output is written
+            tmp.write_bytes(b"half")
+            raise KeyboardInterrupt
+
+    args = argparse.Namespace(command="flythrough", output=str(video), _run=run)
+    assert entry._dispatch(args) == 130
+    err = capsys.readouterr().err
+    assert str(video.resolve()) in err and "fly_sheet" not in err and "kept" in err
+    assert video.read_bytes() == b"video" and not sheet.exists()
+
+
+def test_outputs_from_an_earlier_job_in_the_process_are_not_named(tmp_path, capsys):
+    with atomic_file(tmp_path / "earlier.ply") as tmp:
+        tmp.write_bytes(b"ply")
+    args, _ = _job(tmp_path, "export-ply", commit=False)
+    assert entry._dispatch(args) == 130
+    err = capsys.readouterr().err
+    assert "earlier.ply" not in err and "partial outputs were removed" in err

@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 
-from pointweave.atomic import was_committed
+from pointweave.atomic import committed_count, committed_since, was_committed
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    mark = committed_count()
     try:
         return int(args._run(args) or 0)
     except PointWeaveError as err:
@@ -98,6 +99,11 @@ def _dispatch(args: argparse.Namespace) -> int:
             return 0
         # The trainer says where it checkpointed; other jobs have removed their partial outputs.
         detail = str(err) or "partial outputs were removed"
+        kept = committed_since(mark)
+        if kept and not str(err):
+            # a multi-output job (flythrough: video, sheet, frames) stopped between its outputs
+            names = ", ".join(str(p) for p in kept[:4]) + (f" and {len(kept) - 4} more" if len(kept) > 4 else "")
+            detail = f"these outputs were complete and are kept: {names}; the unfinished ones were removed"
         print(f"pointweave {args.command}: interrupted; {detail}", file=sys.stderr)
         return 130
 
