@@ -79,7 +79,14 @@ def test_torchrun_two_processes_match_one_process_on_the_combined_batch(tmp_path
     # Depth supervision is a masked mean over valid pixels, which does not split evenly across
     # ranks; the image losses (L1 and SSIM means) do, so equality is checked with those.
     args = ["train", "--steps", "3", *TINY, "--depth-weight", "0", "--checkpoint-every", "100"]
-    _train(tmp_path / "single", 3, "--depth-weight", "0", "--checkpoint-every", "100")
+    # the ranks run one thread each; the reference must too (two threads round the reductions differently:
+    # the 99th percentile below came out 1.07e-5 with the suite run from a shell without OMP_NUM_THREADS)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _train(tmp_path / "single", 3, "--depth-weight", "0", "--checkpoint-every", "100")
+    finally:
+        torch.set_num_threads(threads)
     env = dict(os.environ, OMP_NUM_THREADS="1")
     result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "--master_port", "29517", "-m", "pipelines.cli",
                              *args, "-o", str(tmp_path / "ddp")], cwd=REPO, env=env, capture_output=True, text=True,
