@@ -5,7 +5,10 @@ gap-2 neighbour triplets (``spread_index``, as ``pointweave eval``) are rendered
 in the *band* when it lies within ``--band`` px of a flip of a retrieval view's validity (W's valid channel
 > 0, so a hard mask and a ramp are located the same way); the rest is everything else. PSNR is pooled
 over each capture's pixels (mean squared error over all its band pixels, then dB). The seam gap is
-rest − band: a seam-free model narrows it without lowering either. Writes ``seam.json``, ``seam.md``
+rest − band: a seam-free model narrows it without lowering either. The band is split in two: the
+*interior* seam (another retrieval view still covers the pixel and everything within ``--band`` px, so a
+seam there is the renderer's fault) and the *coverage edge* (within ``--band`` px of pixels no context
+view sees, where the render extrapolates whatever the model does); uncovered pixels are reported apart. Writes ``seam.json``, ``seam.md``
 and ``crops/<capture>.png`` (photo | each model | each model's band in red) into ``-o``.
 
     OMP_NUM_THREADS=1 .venv/bin/python scripts/seam_metric.py --models shipped \\
@@ -40,6 +43,27 @@ def band_mask(context: torch.Tensor, band: int) -> torch.Tensor:
             | (pad[..., 2:, 1:-1] != valid) | (pad[..., :-2, 1:-1] != valid)).float()
     near = F.max_pool2d(flip, 2 * band + 1, stride=1, padding=band) > 0
     return near.any(dim=1)
+
+
+PARTS = ("interior", "interior_one_view", "interior_more_views", "edge", "uncovered", "rest_one_view",
+         "rest_more_views")
+
+
+def split_band(context: torch.Tensor, band: torch.Tensor, width: int) -> dict[str, torch.Tensor]:
+    """Band pixels -> interior seam / coverage edge, and the uncovered pixels, each ``(T, H, W)`` bool.
+
+    ``context`` is W ``(T, 5·V_c, H, W)``; uncovered = no retrieval view valid; edge = band pixels within
+    ``width`` + 1 px of an uncovered one (a flip is marked on both of its sides, so the band of a coverage
+    border reaches ``width`` px past its covered side).
+    """
+    reach = width + 1
+    covering = (context[:, 3::5] > 0).sum(dim=1)  # (T, H, W) how many retrieval views see the pixel
+    uncovered = covering == 0
+    near_uncovered = F.max_pool2d(uncovered[:, None].float(), 2 * reach + 1, stride=1, padding=reach)[:, 0] > 0
+    interior = band & ~near_uncovered
+    return {"interior": interior, "interior_one_view": interior & (covering == 1),
+            "interior_more_views": interior & (covering > 1), "edge": band & near_uncovered, "uncovered": uncovered,
+            "rest_one_view": ~band & (covering == 1), "rest_more_views": ~band & (covering > 1)}
 
 
 def db(sq_err: float, count: int) -> float | None:
@@ -80,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, scene in scenes.items():
             index = spread_index(scene, 2, args.max_entries)
             acc = {label: [0.0, 0, 0.0, 0] for label in models}
+            parts_acc = {label: {k: [0.0, 0] for k in PARTS}
+                         for label in models}
             crop_rows = None
             for entry in index.values():
                 ctx, tgt, _ = prepare_views(scene, entry["context"], entry["target"], size=(width, height),
@@ -97,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
                     a[1] += int(band.sum())
                     a[2] += float(sq[~band].sum())
                     a[3] += int((~band).sum())
+                    parts = split_band(out.context[0].float(), band, args.band)
+                    for key, mask in parts.items():
+                        parts_acc[label][key][0] += float(sq[mask].sum())
+                        parts_acc[label][key][1] += int(mask.sum())
                     row_imgs.append(image)
                     shown = image.clone()
                     shown[:, 0][band] = 1.0
@@ -108,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
                 results[label][name] = {"band_psnr": b, "rest_psnr": r, "all_psnr": db(bs + rs, bn + rn),
                                         "band_share": bn / max(bn + rn, 1),
                                         "gap": None if b is None or r is None else r - b}
+                for key, (ps, pn) in parts_acc[label].items():
+                    results[label][name][f"{key}_psnr"] = db(ps, pn)
+                    results[label][name][f"{key}_share"] = pn / max(bn + rn, 1)
             save_image(args.out / "crops" / f"{name}.png", crop_rows.permute(1, 2, 0).cpu().numpy())
     seconds = time.perf_counter() - t0
     lines = [f"{width}×{height}, gap-2 triplets (≤ {args.max_entries} per capture), band = within {args.band} px "
@@ -120,6 +153,17 @@ def main(argv: list[str] | None = None) -> int:
             cells.append("—" if r["band_psnr"] is None else
                          f"{r['band_psnr']:.2f} / {r['rest_psnr']:.2f} / {r['all_psnr']:.2f} (gap {r['gap']:.2f})")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "The band split: interior seam (another view covers it) / coverage edge (next to pixels no view "
+              "sees) / uncovered; the interior seam and the rest of the frame also by how many retrieval views see the pixel "
+              "(a seam the renderer adds shows as interior, one view below rest, one view). PSNR dB (share of pixels %)",
+              "", "| capture | model | interior | interior, one view | interior, more views | edge | uncovered "
+              "| rest, one view | rest, more views |", "|---|---|---|---|---|---|---|---|---|"]
+    for name in scenes:
+        for label in models:
+            r = results[label][name]
+            cells = ["—" if r[f"{k}_psnr"] is None else f"{r[f'{k}_psnr']:.2f} ({100 * r[f'{k}_share']:.1f})"
+                     for k in PARTS]
+            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     text = "\n".join(lines)
     meta = {"models": args.models, "captures": list(scenes), "size": [width, height], "band": args.band,
             "max_entries": args.max_entries, "seconds": seconds}
