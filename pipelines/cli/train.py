@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perceptual-weight", type=number_in(float, 0, 1000), default=d.perceptual_weight)
     parser.add_argument("--depth-weight", type=number_in(float, 0, 1000), default=d.depth_weight,
                         help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
+    parser.add_argument("--point-depth-weight", type=number_in(float, 0, 1000), default=d.point_depth_weight,
+                        help="inverse-depth L1 of the context views' predicted depth at the SfM points of real "
+                             "Scenes (--real-scenes; default: off)")
     parser.add_argument("--gradient-weight", type=number_in(float, 0, 1000), default=d.gradient_weight,
                         help="L1 between Sobel gradients of render and photo, a sharpness term (default: off)")
     parser.add_argument("--validity-ramp", type=number_in(float, 0, 0.5), default=None, metavar="FRACTION",
@@ -131,6 +134,7 @@ def make_loss(cfg):
     from pipelines.training.losses import LossConfig, NVSLoss
 
     nvs = NVSLoss(LossConfig(perceptual_weight=cfg.perceptual_weight, context_depth_weight=cfg.depth_weight,
+                             point_depth_weight=cfg.point_depth_weight,
                              gradient_weight=cfg.gradient_weight, vgg16_weights=cfg.vgg16_weights))
 
     def loss_fn(out, batch):
@@ -217,7 +221,8 @@ def run(args: argparse.Namespace) -> int:
         lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, lr_sparse=getattr(args, "lr_sparse", None),
         warmup_steps=args.warmup,
         grad_clip=args.grad_clip, bf16=args.bf16, perceptual_weight=args.perceptual_weight,
-        depth_weight=args.depth_weight, gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
+        depth_weight=args.depth_weight, point_depth_weight=args.point_depth_weight,
+        gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
         checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
         init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights)
     torch.manual_seed(cfg.seed)

@@ -74,6 +74,9 @@ class Example:
     regime: str
     item_id: int
     context_sparse: Tensor | None = None  # (V, H, W) SfM-point z-depth, 0 = none (pipelines.training.sparse_aug)
+    # (V, H, W) every SfM point a real item's context views observe, 0 = none: the depth supervision a real
+    # capture has (context_sparse may be thinned or dropped; this never is)
+    context_points: Tensor | None = None
 
 
 @dataclass
@@ -83,7 +86,8 @@ class Batch:
     ``context``: :class:`Views` with images ``(B, V, 3, H, W)``, cameras ``(B, V)``, near/far
     ``(B, V)``; ``target_cameras`` ``(B, T)``; ``target_images`` ``(B, T, 3, H, W)``;
     ``target_near`` / ``target_far`` ``(B, T)``; ``target_depth`` ``(B, T, H, W)`` and
-    ``context_depth`` ``(B, V, H, W)`` GT z-depth (0 = unknown) or None; ``scale`` ``(B,)``.
+    ``context_depth`` ``(B, V, H, W)`` GT z-depth (0 = unknown) or None; ``context_points`` ``(B, V, H, W)``
+    the SfM-point z-depths of real items (0 = none) or None; ``scale`` ``(B,)``.
     """
 
     context: Views
@@ -96,6 +100,7 @@ class Batch:
     scale: Tensor
     regimes: list[str]
     item_ids: list[int]
+    context_points: Tensor | None = None
 
     def to(self, *args, **kwargs) -> Batch:
         move = lambda t: None if t is None else t.to(*args, **kwargs)
@@ -103,7 +108,8 @@ class Batch:
             self, context=self.context.to(*args, **kwargs), target_cameras=self.target_cameras.to(*args, **kwargs),
             target_images=move(self.target_images), target_near=move(self.target_near),
             target_far=move(self.target_far), target_depth=move(self.target_depth),
-            context_depth=move(self.context_depth), scale=move(self.scale))
+            context_depth=move(self.context_depth), scale=move(self.scale),
+            context_points=move(self.context_points))
 
 
 def example_from_sample(sample: Sample, item_id: int | None = None) -> Example:
@@ -146,6 +152,7 @@ def flip_example(e: Example) -> Example:
     return dataclasses.replace(
         e, context_images=flip(e.context_images), context_K=K_(e.context_K), context_w2c=F @ e.context_w2c @ F,
         context_depth=flip(e.context_depth), context_sparse=flip(e.context_sparse),
+        context_points=flip(e.context_points),
         target_images=flip(e.target_images), target_K=K_(e.target_K),
         target_w2c=F @ e.target_w2c @ F, target_depth=flip(e.target_depth))
 
@@ -173,7 +180,8 @@ def collate(examples: Sequence[Example]) -> Batch:
                  target_far=stack("target_far"), target_depth=_stack_depth(examples, "target_depth"),
                  context_depth=_stack_depth(examples, "context_depth"),
                  scale=torch.tensor([e.scale for e in examples], dtype=torch.float32),
-                 regimes=[e.regime for e in examples], item_ids=[e.item_id for e in examples])
+                 regimes=[e.regime for e in examples], item_ids=[e.item_id for e in examples],
+                 context_points=_stack_depth(examples, "context_points"))
 
 
 def worker_init(_worker_id: int = 0) -> None:
@@ -364,7 +372,8 @@ class SceneDataset(Dataset):
             target_w2c=torch.zeros(0, 4, 4) if empty else tgt.cameras.w2c[0],
             target_near=torch.zeros(0) if empty else tgt.near[0], target_far=torch.zeros(0) if empty else tgt.far[0],
             target_depth=depths(targets) if targets else None, scale=float(sim.scale), regime="scene",
-            item_id=int(item_id), context_sparse=None if ctx.sparse_depth is None else ctx.sparse_depth[0])
+            item_id=int(item_id), context_sparse=None if ctx.sparse_depth is None else ctx.sparse_depth[0],
+            context_points=None if ctx.sparse_depth is None else ctx.sparse_depth[0])
         return flip_example(example) if rng.random() < self.flip_probability else example
 
 

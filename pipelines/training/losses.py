@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from pipelines.evaluation.metrics import LPIPSVGG, find_lpips_heads, find_vgg16_weights
 from pointweave.errors import CheckpointError
 
-__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "gradient_l1", "PERCEPTUAL_KINDS"]
+__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "point_depth_l1", "gradient_l1", "PERCEPTUAL_KINDS"]
 
 log = logging.getLogger(__name__)
 PERCEPTUAL_KINDS = ("lpips_vgg", "vgg_uniform", "ssim")
@@ -46,6 +46,7 @@ class LossConfig:
     perceptual_weight: float = 0.05
     depth_weight: float = 0.0           # L1 on inverse depth vs GT (procedural data has GT)
     context_depth_weight: float = 0.0   # the same on the context views' predicted depth
+    point_depth_weight: float = 0.0     # relative, capped, at the SfM points of real items (point_depth_l1)
     gradient_weight: float = 0.0        # L1 between Sobel gradients of render and photo (a sharpness term)
     vgg16_weights: str | None = None    # torchvision's vgg16-397923af.pth; default: torch hub cache
     lpips_heads: str | None = None      # lpips' weights/v0.1/vgg.pth; default: installed lpips
@@ -106,6 +107,21 @@ def inverse_depth_l1(pred_depth: Tensor, gt_depth: Tensor, eps: float = 1e-6) ->
     return (inv_pred - inv_gt).abs().mean()
 
 
+def point_depth_l1(pred_depth: Tensor, point_depth: Tensor, cap: float = 0.2, eps: float = 1e-6) -> Tensor:
+    """Mean relative inverse-depth error ``min(|1/pred - 1/gt| · gt, cap)`` over the points (``gt > 0``).
+
+    SfM tracks include mis-triangulated points: an error above ``cap`` (20 % by default) counts as an
+    outlier, a constant without gradient, so a few wild points cannot pull the depth. Relative, so the
+    weight means the same in every scene. Returns 0 (with a graph) when there are no points.
+    """
+    valid = point_depth > 0
+    if not bool(valid.any()):
+        return pred_depth.sum() * 0.0
+    gt = point_depth[valid]
+    rel = (1.0 / pred_depth[valid].clamp(min=eps) - 1.0 / gt).abs() * gt
+    return rel.clamp(max=cap).mean()
+
+
 def gradient_l1(pred: Tensor, gt: Tensor) -> Tensor:
     """Mean |∇pred − ∇gt| of normalized Sobel gradients, ``(N, 3, H, W)`` each.
 
@@ -122,7 +138,9 @@ class NVSLoss(nn.Module):
 
     ``render_output.image`` ``(B, T, 3, H, W)`` against ``batch.target_images``; ``.depth``
     ``(B, T, H, W)`` against ``batch.target_depth``; with ``context_depth_weight`` the PointSet's
-    ``depths`` ``(B, V, H, W)`` against ``batch.context_depth``. ``render_output`` may also be the
+    ``depths`` ``(B, V, H, W)`` against ``batch.context_depth``, and with ``point_depth_weight`` against
+    ``batch.context_points`` (real items' SfM points, :func:`point_depth_l1`, averaged over the points alone:
+    a few hundred a view would vanish in a mean with the procedural items' dense maps). ``render_output`` may also be the
     ``(PointSet, RenderOutput)`` pair, or carry its PointSet as ``.points``.
     """
 
@@ -158,4 +176,9 @@ class NVSLoss(nn.Module):
             ctx = inverse_depth_l1(context_pred, batch.context_depth)
             loss = loss + self.cfg.context_depth_weight * ctx
             parts["context_inv_depth_l1"] = float(ctx.detach())
+        point_depth = getattr(batch, "context_points", None)
+        if self.cfg.point_depth_weight > 0 and context_pred is not None and point_depth is not None:
+            pts = point_depth_l1(context_pred, point_depth)
+            loss = loss + self.cfg.point_depth_weight * pts
+            parts["point_inv_depth_l1"] = float(pts.detach())
         return loss, parts

@@ -72,6 +72,7 @@ class TrainConfig:
     bf16: bool = False
     perceptual_weight: float = 0.05     # eq. 4
     depth_weight: float = 0.1           # optional GT-depth supervision (procedural data only)
+    point_depth_weight: float = 0.0     # the same at real Scenes' SfM points (pipelines.training.losses)
     gradient_weight: float = 0.0        # Sobel-gradient L1 (sharpness; not in the paper)
     seed: int = 0
     data_seed_offset: int = 1_000_000   # training sample ids start here; held-out seeds live below it
