@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import pytest
 import torch
 
 _SCRIPT = Path(__file__).parents[1] / "scripts" / "seam_metric.py"
@@ -55,3 +56,29 @@ def test_the_band_next_to_pixels_no_view_sees_is_coverage_edge():
 def test_db_pools_squared_error_and_says_none_for_no_pixels():
     assert seam_metric.db(0.0, 0) is None
     assert abs(seam_metric.db(4 * 0.01, 4) - 20.0) < 1e-9
+
+
+_BORDER = Path(__file__).parents[1] / "scripts" / "border_depth.py"
+_BSPEC = importlib.util.spec_from_file_location("border_depth", _BORDER)
+border_depth = importlib.util.module_from_spec(_BSPEC)
+_BSPEC.loader.exec_module(border_depth)
+
+
+def test_border_distance_is_zero_on_the_border_and_grows_inward():
+    d = border_depth.border_distance(6, 9)
+    assert d[0].eq(0).all() and d[:, 0].eq(0).all() and d[-1].eq(0).all() and d[:, -1].eq(0).all()
+    assert int(d.max()) == 2 and int(d[2, 4]) == 2 and int(d[1, 1]) == 1
+
+
+def test_binned_errors_put_each_point_in_the_bin_of_its_border_distance():
+    H, W = 80, 80
+    distance = border_depth.border_distance(H, W)
+    points = torch.zeros(1, H, W)
+    pred = torch.ones(1, H, W)
+    points[0, 0, 40], pred[0, 0, 40] = 2.0, 1.0  # on the border, 50 % off
+    points[0, 40, 40] = 1.0  # the centre, exact
+    points[0, 10, 40], pred[0, 10, 40] = 1.25, 1.0  # 10 px in, 20 % off
+    bins = border_depth.binned_errors(pred, points, distance)
+    assert set(bins) == {lo for lo, _ in border_depth.BINS}
+    assert bins[0].tolist() == [0.5] and bins[32].tolist() == [0.0]
+    assert bins[8].tolist() == [pytest.approx(0.2)] and bins[4].numel() == 0 and bins[16].numel() == 0
