@@ -284,3 +284,26 @@ def test_sparse_convolutions_get_their_own_learning_rate_when_asked(grown):
     assert sum(len(g["params"]) for g in groups.values()) == len(list(model.parameters()))
     plain = {g["name"] for g in param_groups(model, TrainConfig())}
     assert plain == {"backbone", "renderer"}
+
+
+def test_evaluation_rasterizes_points_only_for_a_model_that_reads_them(tmp_path, monkeypatch):
+    from pipelines.evaluation import evaluate as evaluate_module
+    from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene
+
+    _scene_with_points(tmp_path)
+    scene = Scene.load(tmp_path)
+    asked = []
+    real = evaluate_module.prepare_views
+
+    def spy(*args, **kwargs):
+        asked.append(kwargs.get("sparse_points"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluate_module, "prepare_views", spy)
+    index = {"0000": {"context": [0, 1], "target": [1]}}  # the Scene has two views
+    cfg = EvalConfig(size=(64, 64), methods=("model",))
+    for preset, reads in (("cpu", False), ("cpu-sparse", True)):
+        model = PointWeave(get_preset(preset)).eval()
+        assert model.reads_sparse_depth is reads
+        rows = evaluate_scene(model, scene, index, cfg, "toy")
+        assert asked[-1] is reads and rows and all(r["psnr"] == r["psnr"] for r in rows)  # rendered, not NaN

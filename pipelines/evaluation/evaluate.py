@@ -139,7 +139,7 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
     for key, entry in tqdm(index.items(), desc=f"eval {scene_name}", unit="entry", leave=False):
         context, targets = entry["context"], entry["target"]
         ctx, tgt, _ = prepare_views(scene, context, targets, size=cfg.size, normalize=cfg.normalize,
-                                    sparse_points=cfg.sparse_points)
+                                    sparse_points=cfg.sparse_points and getattr(model, "reads_sparse_depth", True))
         ctx, tgt = ctx.to(device), tgt.to(device)
         gt = tgt.images[0]  # (T, 3, H, W)
         renders: dict[str, torch.Tensor] = {}

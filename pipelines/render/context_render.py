@@ -80,7 +80,8 @@ class ContextRenderer:
         def encode():
             t0 = time.perf_counter()
             with torch.inference_mode():
-                ctx, _, sim = prepare_views(self.scene, self.plan.orders[key], size=self.encode_size)
+                ctx, _, sim = prepare_views(self.scene, self.plan.orders[key], size=self.encode_size,
+                                            sparse_points=getattr(self.model, "reads_sparse_depth", True))
                 points = self.model.encode(ctx.to(self.device), self.options)
             self.encode_s += time.perf_counter() - t0
             return points, sim

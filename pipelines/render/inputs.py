@@ -192,7 +192,8 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         sim, near, far = _path_frame(scene, context)
         return Encoded(scene, None, sim, context, enc_size, model, info, near, far, how)
     with torch.inference_mode():
-        ctx, _, sim = prepare_views(scene, context, size=enc_size)
+        ctx, _, sim = prepare_views(scene, context, size=enc_size,
+                                    sparse_points=getattr(model, "reads_sparse_depth", True))
         points = model.encode(ctx.to(resolve_device(cfg.device)), info.options)
     near, far = float(ctx.near.min()), float(ctx.far.max())
     stages["encode"] += time.perf_counter() - t0

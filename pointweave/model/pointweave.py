@@ -116,6 +116,12 @@ class PointWeave(nn.Module):
         self.decoder = NAFDecoder(cfg.decoder, C + NUM_CUES, 5 * cfg.context_views_for_retrieval)
 
     # ------------------------------------------------------------------ introspection
+    @property
+    def reads_sparse_depth(self) -> bool:
+        """Whether ``encode`` reads ``Views.sparse_depth`` (a ``sparse_depth_input`` backbone): callers skip
+        rasterizing a Scene's points for a model that ignores them."""
+        return bool(self.cfg.backbone.sparse_depth_input)
+
     def parameter_counts(self) -> dict[str, int]:
         parts = {"backbone": self.backbone, "point heads": self.point_heads, "attention": self.attention,
                  "decoder": self.decoder}
