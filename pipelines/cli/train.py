@@ -46,8 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-weight", type=number_in(float, 0, 1000), default=d.depth_weight,
                         help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
     parser.add_argument("--point-depth-weight", type=number_in(float, 0, 1000), default=d.point_depth_weight,
-                        help="inverse-depth L1 of the context views' predicted depth at the SfM points of real "
-                             "Scenes (--real-scenes; default: off)")
+                        help="relative inverse-depth error (capped at 20 %%) of the context views' predicted depth "
+                             "at the SfM points of real Scenes (--real-scenes; default: off)")
     parser.add_argument("--gradient-weight", type=number_in(float, 0, 1000), default=d.gradient_weight,
                         help="L1 between Sobel gradients of render and photo, a sharpness term (default: off)")
     parser.add_argument("--validity-ramp", type=number_in(float, 0, 0.5), default=None, metavar="FRACTION",
