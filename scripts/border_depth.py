@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
                                     "over_10pct": float((rel > 0.1).float().mean()) if rel.numel() else None}
                 results.setdefault(name, {})[f"{label}/{inp}"] = row
     heads = [f"[{lo}, {hi})" if hi < 10**6 else f"≥ {lo}" for lo, hi in BINS]
-    lines = [f"{width}×{height}, gap-2 context pairs (≤ {args.max_entries} per capture): median relative depth error at "
+    lines = [f"{width}×{height}, gap-2 context pairs (≤ {args.max_entries} per capture): median relative depth error "
+             "at "
              "the SfM points (share > 10 %), by the point's distance in px to its context image's border", "",
              "| capture | model / points input | " + " | ".join(heads) + " |", "|---|---|" + "---|" * len(BINS)]
     for name, rows in results.items():

@@ -6,10 +6,11 @@ in the *band* when it lies within ``--band`` px of a flip of a retrieval view's 
 > 0, so a hard mask and a ramp are located the same way); the rest is everything else. PSNR is pooled
 over each capture's pixels (mean squared error over all its band pixels, then dB). The seam gap is
 rest − band: a seam-free model narrows it without lowering either. The band is split in two: the
-*interior* seam (another retrieval view still covers the pixel and everything within ``--band`` px, so a
-seam there is the renderer's fault) and the *coverage edge* (within ``--band`` px of pixels no context
-view sees, where the render extrapolates whatever the model does); uncovered pixels are reported apart. Writes ``seam.json``, ``seam.md``
-and ``crops/<capture>.png`` (photo | each model | each model's band in red) into ``-o``.
+*interior* seam (no pixel within ``--band`` + 1 px is unseen; reported also by its one-view and its
+two-view side, against the rest of the frame seen by one and by more views) and the *coverage edge* (next
+to pixels no context view sees, where the render extrapolates whatever the model does); uncovered pixels
+are reported apart. Writes ``seam.json``, ``seam.md`` and ``crops/<capture>.png`` (photo | each model |
+each model's band in red) into ``-o``.
 
     OMP_NUM_THREADS=1 .venv/bin/python scripts/seam_metric.py --models shipped \\
         ramp=runs/real3_ramp/last.pt -o out/seam
@@ -154,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
                          f"{r['band_psnr']:.2f} / {r['rest_psnr']:.2f} / {r['all_psnr']:.2f} (gap {r['gap']:.2f})")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "The band split: interior seam (another view covers it) / coverage edge (next to pixels no view "
-              "sees) / uncovered; the interior seam and the rest of the frame also by how many retrieval views see the pixel "
-              "(a seam the renderer adds shows as interior, one view below rest, one view). PSNR dB (share of pixels %)",
+              "sees) / uncovered; the interior seam and the rest of the frame also by how many retrieval views see "
+              "the pixel (a seam the renderer adds shows as interior, one view below rest, one view). "
+              "PSNR dB (share of pixels %)",
               "", "| capture | model | interior | interior, one view | interior, more views | edge | uncovered "
               "| rest, one view | rest, more views |", "|---|---|---|---|---|---|---|---|---|"]
     for name in scenes:

@@ -70,3 +70,16 @@ def test_outputs_from_an_earlier_job_in_the_process_are_not_named(tmp_path, caps
     assert entry._dispatch(args) == 130
     err = capsys.readouterr().err
     assert "earlier.ply" not in err and "partial outputs were removed" in err
+
+
+def test_an_earlier_ingest_of_the_same_folder_does_not_make_an_interrupted_one_succeed(tmp_path, capsys):
+    args, out = _job(tmp_path, "ingest", commit=True)
+    assert entry._dispatch(args) == 0  # the first ingest completed its Scene
+    capsys.readouterr()
+
+    def interrupted(_args):  # the same output again (--overwrite), interrupted before its rename
+        raise KeyboardInterrupt
+
+    again = argparse.Namespace(command="ingest", output=str(out), _run=interrupted)
+    assert entry._dispatch(again) == 130
+    assert "interrupted; partial outputs were removed" in capsys.readouterr().err

@@ -13,8 +13,9 @@ import importlib
 import signal
 import sys
 import threading
+from pathlib import Path
 
-from pointweave.atomic import committed_count, committed_since, was_committed
+from pointweave.atomic import committed_count, committed_since
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
@@ -93,13 +94,13 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 2
     except KeyboardInterrupt as err:
         output = getattr(args, "output", None)
-        if args.command in ONE_OUTPUT_COMMANDS and output is not None and was_committed(output):
+        kept = committed_since(mark)  # this job's outputs only, not an earlier job's in the same process
+        if args.command in ONE_OUTPUT_COMMANDS and output is not None and Path(output).resolve() in kept:
             # the signal came after the one output was renamed into place (while the report printed)
             print(f"pointweave {args.command}: interrupted after {output} was complete; it is kept", file=sys.stderr)
             return 0
         # The trainer says where it checkpointed; other jobs have removed their partial outputs.
         detail = str(err) or "partial outputs were removed"
-        kept = committed_since(mark)
         if kept and not str(err):
             # a multi-output job (flythrough: video, sheet, frames) stopped between its outputs
             names = ", ".join(str(p) for p in kept[:4]) + (f" and {len(kept) - 4} more" if len(kept) > 4 else "")

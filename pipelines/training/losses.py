@@ -26,7 +26,8 @@ from torch import Tensor, nn
 from pipelines.evaluation.metrics import LPIPSVGG, find_lpips_heads, find_vgg16_weights
 from pointweave.errors import CheckpointError
 
-__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "point_depth_l1", "gradient_l1", "PERCEPTUAL_KINDS"]
+__all__ = ["LossConfig", "PerceptualLoss", "NVSLoss", "inverse_depth_l1", "point_depth_l1", "gradient_l1",
+           "PERCEPTUAL_KINDS"]
 
 log = logging.getLogger(__name__)
 PERCEPTUAL_KINDS = ("lpips_vgg", "vgg_uniform", "ssim")
@@ -140,8 +141,8 @@ class NVSLoss(nn.Module):
     ``(B, T, H, W)`` against ``batch.target_depth``; with ``context_depth_weight`` the PointSet's
     ``depths`` ``(B, V, H, W)`` against ``batch.context_depth``, and with ``point_depth_weight`` against
     ``batch.context_points`` (real items' SfM points, :func:`point_depth_l1`, averaged over the points alone:
-    a few hundred a view would vanish in a mean with the procedural items' dense maps). ``render_output`` may also be the
-    ``(PointSet, RenderOutput)`` pair, or carry its PointSet as ``.points``.
+    a few hundred a view would vanish in a mean with the procedural items' dense maps). ``render_output`` may
+    also be the ``(PointSet, RenderOutput)`` pair, or carry its PointSet as ``.points``.
     """
 
     def __init__(self, cfg: LossConfig | None = None) -> None:
