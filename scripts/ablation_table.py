@@ -40,6 +40,7 @@ def collect(run: Path) -> dict:
     if real:
         summ = next(iter(real["results"].values()))["256"]
         row["val_psnr"], row["val_ssim"], row["val_sharp"] = summ["psnr"], summ["ssim"], summ.get("sharpness")
+        row["val_edge_p"], row["val_edge_r"] = summ.get("edge_p"), summ.get("edge_r")  # absent from older runs
         row["val_scenes"] = {k: v["psnr"] for k, v in summ["scenes"].items()}
     seam = _load(run / "seam" / "seam.json")
     if seam:
@@ -53,8 +54,9 @@ def collect(run: Path) -> dict:
         scenes = {ALIASES.get(k, k): v for k, v in shared["methods"]["model"]["scenes"].items()}
         row["shared"] = {name: scenes[name]["psnr"] for name in SHARED if name in scenes}
         row["shared_ssim"] = {name: scenes[name]["ssim"] for name in SHARED if name in scenes}
-        sharp = [scenes[n]["sharpness"] for n in SHARED if n in scenes and scenes[n].get("sharpness") is not None]
-        row["shared_sharp"] = sum(sharp) / len(sharp) if sharp else None
+        for key, metric in (("shared_sharp", "sharpness"), ("shared_edge_p", "edge_p"), ("shared_edge_r", "edge_r")):
+            values = [scenes[n][metric] for n in SHARED if n in scenes and scenes[n].get(metric) is not None]
+            row[key] = sum(values) / len(values) if values else None
     proc = _load(run / "proc.json")
     if proc:
         row["proc_psnr"] = proc["psnr"]["all"]["model"]
@@ -124,14 +126,15 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             r["render_ms"] = times.get(r["name"])
     base = rows[0].get("render_ms")
-    head = ("| run | held-out captures PSNR (SSIM, sharp) | seam band / gap | "
+    head = ("| run | held-out captures PSNR (SSIM, sharp, edge P/R) | seam band / gap | "
             + " | ".join(SHORT.get(n, n) for n in SHARED) + " | procedural | render ms (× first) |")
     lines = [head, "|---" * (5 + len(SHARED)) + "|"]
     for label, r in zip(labels, rows, strict=True):
         shared = r.get("shared", {})
         ms = r.get("render_ms")
         ratio = f" ({ms / base:.2f}×)" if ms and base else ""
-        lines.append(f"| {label} | {_f(r.get('val_psnr'))} ({_f(r.get('val_ssim'), 3)}, {_f(r.get('val_sharp'))}) | "
+        lines.append(f"| {label} | {_f(r.get('val_psnr'))} ({_f(r.get('val_ssim'), 3)}, {_f(r.get('val_sharp'))}, "
+                     f"{_f(r.get('val_edge_p'))}/{_f(r.get('val_edge_r'))}) | "
                      f"{_f(r.get('seam_band'))} / {_f(r.get('seam_gap'))} | "
                      + " | ".join(_f(shared.get(n)) for n in SHARED)
                      + f" | {_f(r.get('proc_psnr'))} | {_f(ms, 0)}{ratio} |")

@@ -41,16 +41,21 @@ def checkpoint_step(path: str | None) -> int | None:
 def fmt(s: dict | None) -> str:
     if not s or s.get("psnr") is None:
         return "—"
-    sharp = s.get("sharpness")
-    return f"{s['psnr']:.2f} ({s['ssim']:.3f}" + (f", {sharp:.2f})" if sharp is not None else ")")
+    parts = [f"{s['ssim']:.3f}"]
+    if s.get("sharpness") is not None:
+        parts.append(f"{s['sharpness']:.2f}")
+    edge_p, edge_r = s.get("edge_p"), s.get("edge_r")
+    if edge_p is not None or edge_r is not None:  # summaries written before the edge measure have neither
+        parts.append("/".join("n/a" if v is None else f"{v:.2f}" for v in (edge_p, edge_r)))
+    return f"{s['psnr']:.2f} ({', '.join(parts)})"
 
 
 def table(results: dict, sizes: list[int], names: list[str], columns: list[str]) -> str:
     lines = []
     for size in sizes:
         key = str(size)
-        lines += [f"**{size}×{size}**, PSNR dB (SSIM, sharpness = Laplacian variance render / photo), "
-                  "neighbour-view triplets (gap 2)", "",
+        lines += [f"**{size}×{size}**, PSNR dB (SSIM, sharpness = Laplacian variance render / photo, "
+                  "edge precision / recall within 2 px), neighbour-view triplets (gap 2)", "",
                   "| capture | entries | " + " | ".join(columns) + " |",
                   "|---|---|" + "---|" * len(columns)]
         for name in names + ["(mean)"]:

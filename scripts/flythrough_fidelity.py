@@ -11,15 +11,17 @@ fly-through, ``--transition auto``), ``union`` / ``crossfade`` (``--transition u
 from both sets' views together; ``crossfade``: the two sets' renders blended) and ``fixed``
 (``--fixed-context``: one set for the whole video).
 
-Writes ``fidelity.json`` and ``fidelity.md`` (one row per scene: probes, eval PSNR/SSIM, each mode's
-PSNR/SSIM and its difference to eval) and, per scene and mode, the fly-through's PNG frames, its
-``_contact.png`` and ``_support.png``. The fly-through issue's bar: per-frame ≥ eval − 0.5 dB.
+Writes ``fidelity.json`` and ``fidelity.md`` (one row per scene: probes, eval PSNR/SSIM and edge
+precision/recall within 2 px, each mode's the same and its PSNR difference to eval) and, per scene and
+mode, the fly-through's PNG frames, its ``_contact.png`` and ``_support.png``. The fly-through issue's
+bar: per-frame ≥ eval − 0.5 dB.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -29,7 +31,7 @@ import numpy as np
 import torch
 
 from pipelines.evaluation.evaluate import EvalConfig, evaluate_scene
-from pipelines.evaluation.metrics import psnr, ssim
+from pipelines.evaluation.metrics import edge_scores, psnr, ssim
 from pipelines.render.config import FlythroughConfig
 from pipelines.render.flythrough import run_flythrough
 from pipelines.render.frame_sinks import read_png_frames
@@ -81,11 +83,20 @@ def probe_cameras_file(scene: Scene, probes: list[int], size: tuple[int, int], p
     return save_cameras_json(path, w2c, K, size, similarity=Similarity.identity())  # frame "world"
 
 
-def score_frames(frames: np.ndarray, scene: Scene, probes: list[int], size: tuple[int, int]) -> tuple[list, list]:
+def score_frames(frames: np.ndarray, scene: Scene, probes: list[int],
+                 size: tuple[int, int]) -> tuple[list, list, list, list]:
+    """PSNR, SSIM, edge precision and edge recall of each frame against its probe photo."""
     pred = torch.from_numpy(frames.astype(np.float32) / 255.0).permute(0, 3, 1, 2)
     gt = torch.stack([torch.from_numpy(fit_image(scene.load_image(i), scene.views[i].K, *size)[0]).permute(2, 0, 1)
                       for i in probes])
-    return psnr(pred, gt).tolist(), ssim(pred, gt).tolist()
+    edge_p, edge_r = edge_scores(pred, gt)
+    return psnr(pred, gt).tolist(), ssim(pred, gt).tolist(), edge_p.tolist(), edge_r.tolist()
+
+
+def finite_mean(values: list[float | None]) -> float | None:
+    """Mean of the finite values (edge scores are NaN for a frame or photo without edges), None if none."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else None
 
 
 def measure(source: str, out: Path, size_arg: tuple[int, int] | None, modes: list[str], checkpoint: str | None,
@@ -107,6 +118,8 @@ def measure(source: str, out: Path, size_arg: tuple[int, int] | None, modes: lis
     rows = evaluate_scene(model, scene, index, EvalConfig(size=size, methods=("model",), grids=0), name)
     row["eval_psnr"] = float(np.mean([r["psnr"] for r in rows]))
     row["eval_ssim"] = float(np.mean([r["ssim"] for r in rows]))
+    row["eval_edge_p"] = finite_mean([r["edge_p"] for r in rows])
+    row["eval_edge_r"] = finite_mean([r["edge_r"] for r in rows])
     row["eval_per_probe"] = [r["psnr"] for r in rows]
 
     inputs_dir = subset_scene(scene, inputs, work / f"{name}_inputs")
@@ -117,8 +130,9 @@ def measure(source: str, out: Path, size_arg: tuple[int, int] | None, modes: lis
                                checkpoint=checkpoint, fixed_context=(mode == "fixed"), progress=False,
                                contact_frames=8, transition=TRANSITION_OF.get(mode, "auto"))
         summary = run_flythrough(inputs_dir, frames_dir, cfg)
-        p, s = score_frames(read_png_frames(frames_dir), scene, probes, size)
+        p, s, edge_p, edge_r = score_frames(read_png_frames(frames_dir), scene, probes, size)
         row[f"{mode}_psnr"], row[f"{mode}_ssim"] = float(np.mean(p)), float(np.mean(s))
+        row[f"{mode}_edge_p"], row[f"{mode}_edge_r"] = finite_mean(edge_p), finite_mean(edge_r)
         row[f"{mode}_minus_eval_db"] = row[f"{mode}_psnr"] - row["eval_psnr"]
         row[f"{mode}_per_probe"] = p
         row[f"{mode}_sets_encoded"] = summary["context"]["sets_encoded"]
@@ -127,14 +141,23 @@ def measure(source: str, out: Path, size_arg: tuple[int, int] | None, modes: lis
     return row
 
 
+def scores_cell(r: dict, prefix: str) -> str:
+    """``PSNR (SSIM; P edge precision, R edge recall)`` of one column; an edge score is n/a where it is
+    undefined (no edges in any frame or photo) or missing (a row written before the edge measure)."""
+    edge_p, edge_r = ("n/a" if r.get(f"{prefix}_{k}") is None else f"{r[f'{prefix}_{k}']:.2f}"
+                      for k in ("edge_p", "edge_r"))
+    return f"{r[f'{prefix}_psnr']:.2f} ({r[f'{prefix}_ssim']:.3f}; P {edge_p}, R {edge_r})"
+
+
 def table(rows: list[dict], modes: list[str]) -> str:
-    head = "| scene | probes | size | eval (2 nearest) |" + "".join(f" fly-through {m} | {m} − eval |" for m in modes)
+    """The Markdown table; each score cell is ``PSNR (SSIM; P edge precision, R edge recall)``."""
+    head = ("| scene | probes | size | eval (2 nearest) |"
+            + "".join(f" fly-through {m} | {m} − eval |" for m in modes))
     lines = [head, "|" + "---|" * (4 + 2 * len(modes))]
     for r in rows:
-        cells = [r["scene"], str(r["probes"]), f"{r['size'][1]}x{r['size'][0]}",
-                 f"{r['eval_psnr']:.2f} ({r['eval_ssim']:.3f})"]
+        cells = [r["scene"], str(r["probes"]), f"{r['size'][1]}x{r['size'][0]}", scores_cell(r, "eval")]
         for m in modes:
-            cells += [f"{r[f'{m}_psnr']:.2f} ({r[f'{m}_ssim']:.3f})", f"{r[f'{m}_minus_eval_db']:+.2f} dB"]
+            cells += [scores_cell(r, m), f"{r[f'{m}_minus_eval_db']:+.2f} dB"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -28,8 +28,9 @@ from torch import nn
 from tqdm import tqdm
 
 from pipelines.evaluation.baselines import forward_splat, nearest_view
-from pipelines.evaluation.metrics import psnr, sharpness_ratio, ssim
+from pipelines.evaluation.metrics import edge_scores, psnr, sharpness_ratio, ssim
 from pointweave.atomic import atomic_file
+from pointweave.depth_refine import refine_from_scene
 from pointweave.errors import PointWeaveError
 from pointweave.images import save_image
 from pointweave.options import RenderOptions
@@ -40,8 +41,9 @@ __all__ = ["EvalConfig", "photo_set_index", "spread_index", "load_index", "evalu
            "write_outputs", "error_map", "METHODS", "METRICS"]
 
 METHODS = ("model", "no_retrieval", "nearest", "splat")
-# per-target metrics; "sharpness" is the Laplacian-variance ratio render / photo (1 = as sharp)
-METRICS = ("psnr", "ssim", "lpips", "sharpness")
+# per-target metrics; "sharpness" is the Laplacian-variance ratio render / photo (1 = as sharp);
+# "edge_p" / "edge_r" the edge precision / recall within 2 px (doubles lower the first, blur the second)
+METRICS = ("psnr", "ssim", "lpips", "sharpness", "edge_p", "edge_r")
 
 
 @dataclass
@@ -52,6 +54,7 @@ class EvalConfig:
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
     sparse_points: bool = True         # give a sparse-depth backbone the Scene's SfM points (issue #17)
+    refine: str = "off"                # depth refinement against the Scene's other photos (never the targets)
 
 
 def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:
@@ -145,6 +148,9 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
         renders: dict[str, torch.Tensor] = {}
         need_points = {"model", "no_retrieval", "splat"} & set(cfg.methods)
         points = model.encode(ctx, cfg.options) if need_points else None
+        if points is not None and cfg.refine != "off":
+            points, _ = refine_from_scene(points, scene, context, cfg.refine, cfg.size, exclude=targets,
+                                          sparse_depth=ctx.sparse_depth)
         if "model" in cfg.methods:
             renders["model"] = model.render(points, tgt.cameras, cfg.options).image[0]
         if "no_retrieval" in cfg.methods:
@@ -158,11 +164,13 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
             p = psnr(image, gt)
             s = ssim(image, gt)
             sharp = sharpness_ratio(image, gt)
+            edge_p, edge_r = edge_scores(image, gt)
             lp = lpips(image * 2 - 1, gt * 2 - 1).flatten() if lpips is not None else None
             for t, view in enumerate(targets):
                 rows.append({"scene": scene_name, "entry": key, "target": scene.views[view].name,
                              "method": method, "psnr": float(p[t]), "ssim": float(s[t]),
-                             "lpips": float(lp[t]) if lp is not None else None, "sharpness": float(sharp[t])})
+                             "lpips": float(lp[t]) if lp is not None else None, "sharpness": float(sharp[t]),
+                             "edge_p": float(edge_p[t]), "edge_r": float(edge_r[t])})
         if out_dir is not None and grids_written < cfg.grids:
             tiles = []
             for t in range(gt.shape[0]):
@@ -229,7 +237,8 @@ def write_outputs(out_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
 
 def format_table(summary: dict[str, Any]) -> str:
     """A plain-text table: one row per (scene, method)."""
-    lines = [f"{'scene':<28} {'method':<14} {'PSNR':>7} {'SSIM':>6} {'LPIPS':>6} {'sharp':>6}"]
+    lines = [f"{'scene':<28} {'method':<14} {'PSNR':>7} {'SSIM':>6} {'LPIPS':>6} {'sharp':>6} {'edgeP':>6} "
+             f"{'edgeR':>6}"]
     scenes = sorted({s for m in summary.values() for s in m["scenes"]})
     for scene in scenes + ["(mean)"]:
         for method, m in summary.items():
@@ -240,5 +249,7 @@ def format_table(summary: dict[str, Any]) -> str:
             ps = "n/a" if s["psnr"] is None else f"{s['psnr']:.2f}"
             ss = "n/a" if s["ssim"] is None else f"{s['ssim']:.3f}"
             sh = "n/a" if s.get("sharpness") is None else f"{s['sharpness']:.2f}"
-            lines.append(f"{scene:<28} {method:<14} {ps:>7} {ss:>6} {lp:>6} {sh:>6}")
+            ep = "n/a" if s.get("edge_p") is None else f"{s['edge_p']:.3f}"
+            er = "n/a" if s.get("edge_r") is None else f"{s['edge_r']:.3f}"
+            lines.append(f"{scene:<28} {method:<14} {ps:>7} {ss:>6} {lp:>6} {sh:>6} {ep:>6} {er:>6}")
     return "\n".join(lines)

@@ -13,15 +13,21 @@
   pixels only; SSIM averages its map over valid pixels only (the map itself is unchanged).
 - LPIPS-VGG (``lpips.LPIPS(net="vgg")``, v0.1): only with real ImageNet VGG16 weights on disk;
   otherwise :func:`load_lpips_vgg` returns ``None`` and callers report "unavailable".
+- Edge precision / recall (:func:`edge_scores`): Canny edges of render and photo, both at thresholds
+  taken from the photo, matched within a tolerance in pixels.
 
-All functions take ``(..., 3, H, W)`` tensors in [0, 1] and return one value per image ``(...)``.
+All functions take ``(..., 3, H, W)`` tensors in [0, 1] and return one value per image ``(...)``
+(:func:`edge_scores` two, :func:`canny_edges` an edge map ``(..., H, W)``).
 """
 
 from __future__ import annotations
 
+import math
 import os
+from functools import cache
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -38,6 +44,9 @@ __all__ = [
     "VGG16_HUB_NAME",
     "image_metrics",
     "sharpness_ratio",
+    "edge_threshold",
+    "canny_edges",
+    "edge_scores",
 ]
 
 SSIM_WIN_SIZE = 11
@@ -276,3 +285,137 @@ def sharpness_ratio(pred: Tensor, gt: Tensor) -> Tensor:
         return lap.flatten(1).var(dim=1)
 
     return variance(pred) / variance(gt).clamp_min(1e-12)
+
+
+# ----------------------------------------------------------------------------------------------
+# Edge precision / recall (issue #28)
+
+EDGE_BLUR_SIGMA = 1.0    # Gaussian pre-blur of the luminance, pixels
+EDGE_PERCENTILE = 90.0   # the high threshold: this percentile of the photo's gradient magnitude ...
+EDGE_MIN_STEP = 0.04     # ... but at least the peak gradient of a step of this height (of the [0, 1] range)
+EDGE_LOW_RATIO = 0.4     # the low (hysteresis) threshold as a share of the high one (Canny's 2:1 to 3:1)
+_LUMA = np.array([0.299, 0.587, 0.114])
+
+
+def _luma_gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sobel x/y gradients ``(H, W)`` int16 of a ``(3, H, W)`` image in [0, 1]: Rec. 601 luminance on a
+    0-255 scale, Gaussian blur of sigma ``EDGE_BLUR_SIGMA``, 3x3 Sobel, rounded (the form ``cv2.Canny``
+    takes gradients in). Borders are mirrored (``BORDER_REFLECT_101``) so they add no edge."""
+    import cv2
+
+    luma = np.tensordot(_LUMA, np.clip(image, 0.0, 1.0), axes=1) * 255.0
+    blurred = cv2.GaussianBlur(luma.astype(np.float32), (0, 0), EDGE_BLUR_SIGMA,
+                               borderType=cv2.BORDER_REFLECT_101)
+    dx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT_101)
+    dy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT_101)
+    return np.rint(dx).astype(np.int16), np.rint(dy).astype(np.int16)
+
+
+def _magnitude(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    return np.sqrt(dx.astype(np.float64) ** 2 + dy.astype(np.float64) ** 2)
+
+
+@cache
+def _min_high_threshold() -> float:
+    """The peak gradient magnitude of a step of height ``EDGE_MIN_STEP``, through the same blur and Sobel."""
+    step = np.zeros((3, 16, 16))
+    step[..., 8:] = EDGE_MIN_STEP
+    return float(_magnitude(*_luma_gradients(step)).max())
+
+
+def _photo_threshold(gt: np.ndarray) -> float:
+    return max(float(np.percentile(_magnitude(*_luma_gradients(gt)), EDGE_PERCENTILE)), _min_high_threshold())
+
+
+def _canny(image: np.ndarray, high: float) -> np.ndarray:
+    """Canny edges (bool ``(H, W)``) of a ``(3, H, W)`` image: a pixel seeds an edge when its gradient
+    magnitude is >= ``high`` and extends one when >= ``EDGE_LOW_RATIO * high``."""
+    import cv2
+
+    def squared_at_least(value: float) -> float:
+        # cv2.Canny (L2) keeps a pixel when dx² + dy² > floor(threshold²), an integer comparison:
+        # this threshold makes that "dx² + dy² >= value²", so a photo whose strongest gradients tie
+        # at its percentile (a checkerboard) still has edges.
+        return float(np.sqrt(max(np.ceil(value * value) - 0.5, 0.0)))
+
+    dx, dy = _luma_gradients(image)
+    edges = cv2.Canny(dx, dy, squared_at_least(EDGE_LOW_RATIO * high), squared_at_least(high), L2gradient=True)
+    return edges > 0
+
+
+def _flat_images(x: Tensor, name: str) -> np.ndarray:
+    if x.dim() < 3 or x.shape[-3] != 3:
+        raise ValueError(f"{name} must be (..., 3, H, W), got {tuple(x.shape)}")
+    return x.detach().to("cpu", torch.float64).reshape(-1, *x.shape[-3:]).numpy()
+
+
+def edge_threshold(gt: Tensor) -> Tensor:
+    """The high Canny threshold per photo: ``(..., 3, H, W) -> (...)`` float64, in Sobel units on the
+    0-255 luminance after the blur (a sharp 0-to-1 step peaks near 654).
+
+    It is the ``EDGE_PERCENTILE`` (90th) percentile of the photo's gradient magnitude, so the
+    strongest tenth of the photo's gradients seed edges whatever its contrast or exposure, and at
+    least the peak of a step of ``EDGE_MIN_STEP`` (4 % of the range), so a flat or nearly flat photo
+    has no edges made of noise.
+    """
+    flat = _flat_images(gt, "gt")
+    return torch.tensor([_photo_threshold(g) for g in flat], dtype=torch.float64).reshape(gt.shape[:-3])
+
+
+def canny_edges(image: Tensor, reference: Tensor) -> Tensor:
+    """Canny edges of ``image`` at the thresholds of ``reference`` (:func:`edge_threshold`; low =
+    ``EDGE_LOW_RATIO`` x high): ``(..., 3, H, W) x2 -> (..., H, W)`` bool."""
+    if image.shape != reference.shape:
+        raise ValueError(f"edges need equal shapes, got {tuple(image.shape)} and {tuple(reference.shape)}")
+    images, refs = _flat_images(image, "image"), _flat_images(reference, "reference")
+    maps = [_canny(x, _photo_threshold(r)) for x, r in zip(images, refs, strict=True)]
+    return torch.from_numpy(np.stack(maps)).reshape(*image.shape[:-3], *image.shape[-2:])
+
+
+def _share_matched(edges: np.ndarray, others: np.ndarray, tolerance: int) -> float:
+    """Share of the ``edges`` pixels with an ``others`` pixel within ``tolerance`` px (Euclidean)."""
+    import cv2
+
+    if not edges.any():
+        return math.nan
+    if not others.any():
+        return 0.0
+    # distance of every pixel to the nearest ``others`` pixel (exact L2 with the precise mask)
+    distance = cv2.distanceTransform((~others).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return float((distance[edges] <= tolerance).mean())
+
+
+def edge_scores(pred: Tensor, gt: Tensor, tolerance: int = 2) -> tuple[Tensor, Tensor]:
+    """Edge precision and recall per image: ``(..., 3, H, W) x2`` in [0, 1] -> ``((...), (...))`` float64.
+
+    Both images' edges are Canny's (OpenCV, L2 gradient) on the Rec. 601 luminance (0-255) after a
+    Gaussian blur of sigma 1, at the *photo's* thresholds (:func:`edge_threshold`): high = the 90th
+    percentile of the photo's gradient magnitude (at least a 4 % step's), low = 0.4 x high. The render
+    is thus judged by the photo's standard: a blurred render's weakened gradients fall below it
+    instead of being rescaled to pass.
+
+    - precision: the share of render edge pixels with a photo edge pixel within ``tolerance`` px
+      (Euclidean); doubled or swirling edges lower it. NaN when the render has no edge (0 / 0: an
+      empty render is not "precise"; its failure shows in recall). 0 when the render has edges and
+      the photo none.
+    - recall: the share of photo edge pixels with a render edge pixel within ``tolerance`` px; blur
+      lowers it. NaN when the photo has no edge (a flat photo), 0 when only the render has none.
+
+    Both lie in [0, 1] or are NaN. Computed on the CPU, image by image; returned on ``pred``'s device.
+    """
+    if pred.shape != gt.shape:
+        raise ValueError(f"edge_scores needs equal shapes, got {tuple(pred.shape)} and {tuple(gt.shape)}")
+    if tolerance < 0:
+        raise ValueError(f"tolerance must be >= 0 pixels, got {tolerance}")
+    preds, gts = _flat_images(pred, "pred"), _flat_images(gt, "gt")
+    precision, recall = [], []
+    for p, g in zip(preds, gts, strict=True):
+        high = _photo_threshold(g)
+        render_edges, photo_edges = _canny(p, high), _canny(g, high)
+        precision.append(_share_matched(render_edges, photo_edges, tolerance))
+        recall.append(_share_matched(photo_edges, render_edges, tolerance))
+
+    def as_tensor(values: list[float]) -> Tensor:
+        return torch.tensor(values, dtype=torch.float64, device=pred.device).reshape(pred.shape[:-3])
+
+    return as_tensor(precision), as_tensor(recall)

@@ -1,0 +1,415 @@
+"""Per-scene depth refinement at encode time: each context view's depth checked against the scene's other photos.
+
+The backbone predicts each context view's depth from the context set alone; where the views are far
+apart the two depths disagree and every later stage blends two copies of a surface (doubles). A
+fly-through (and an evaluation's Scene) has more photos than the context set, so each context view's
+depth is refined by a bounded plane sweep round the predicted depth, on the stride-``s`` point grid:
+
+1. hypotheses: ``D`` log-depth offsets δ in ``[−range, range]`` round the predicted depth z₀ of every
+   grid cell (``z = z₀·e^δ``);
+2. photo-consistency: the reference patch (``patch × patch`` pixels round the cell centre, on a
+   fronto-parallel plane at z) is warped into each of the view's ``supports`` nearest photos (the other
+   context views and the scene's support photos) and compared by normalized cross-correlation; the
+   cost per hypothesis is the mean ``1 − NCC`` over the ``best_of`` best supports (a support that does
+   not see the surface, or sees an occluder there, is left out);
+3. anchors and priors: a quadratic prior keeps δ near 0 (the backbone's depth) and a capped quadratic
+   pulls it to the SfM point in the cell where the view observes one;
+4. edge-aware aggregation: the cost volume is averaged over 3 × 3 cells ``smooth_passes`` times with
+   weights that fall with the cells' colour difference, so a surface takes one depth and an edge keeps two;
+5. winner: argmin with a parabolic sub-step, kept only where it beats δ = 0 by ``margin`` (a cell whose
+   patch is flat, or that no support sees, keeps its predicted depth);
+6. ``rounds`` > 1 repeats 1–5 round the result with a range shrunk to two hypothesis steps.
+
+The result is a per-cell correction ``e^δ``; points move along their source rays (their pixel in the
+source view, and hence every feature they carry, is unchanged) and the full-resolution context depths
+(retrieval's occlusion cue) are scaled by the bilinearly upsampled correction. ``level="off"`` returns
+the point set unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .cameras import Cameras, c2w_from_w2c, camera_centers
+from .errors import PointWeaveError
+from .model.points import PointSet
+
+__all__ = ["RefineConfig", "REFINE_LEVELS", "RefineLevel", "refine_config", "refine_depths", "RefineResult",
+           "apply_correction", "nearest_supports"]
+
+RefineLevel = Literal["off", "fast", "full"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """How the plane sweep runs (see the module docstring for the steps).
+
+    Attributes:
+        hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
+        log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
+        rounds: sweeps, each round the last result with a range of two hypothesis steps.
+        patch: NCC window side in pixels (odd).
+        supports: photos compared per context view (the nearest by camera centre).
+        best_of: supports averaged per hypothesis (the best ones: occlusion-robust).
+        prior_weight: cost of δ = ``log_range`` under the prior (quadratic in δ).
+        sfm_weight: cost of a δ ``sfm_sigma`` away from a cell's SfM point (quadratic, capped at 4×).
+        sfm_sigma: log-depth scale of the SfM anchor.
+        smooth_passes: 3 × 3 edge-aware averages of the cost volume.
+        color_sigma: colour difference (L1 over RGB in [0, 1]) at which a neighbour's weight is e⁻¹.
+        min_texture: reference patch standard deviation (grey, [0, 1]) below which a cell has no
+            photometric evidence.
+        margin: aggregated cost a new depth must save over δ = 0 to be taken.
+    """
+
+    hypotheses: int = 17
+    log_range: float = 0.3
+    rounds: int = 2
+    patch: int = 7
+    supports: int = 4
+    best_of: int = 2
+    prior_weight: float = 0.05
+    sfm_weight: float = 0.2
+    sfm_sigma: float = 0.05
+    smooth_passes: int = 2
+    color_sigma: float = 0.15
+    min_texture: float = 0.01
+    margin: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.hypotheses, int) and self.hypotheses >= 3 and self.hypotheses % 2 == 1):
+            raise PointWeaveError(f"refine hypotheses must be an odd integer >= 3, got {self.hypotheses!r}")
+        if not (isinstance(self.patch, int) and self.patch >= 1 and self.patch % 2 == 1):
+            raise PointWeaveError(f"refine patch must be an odd integer >= 1, got {self.patch!r}")
+        for name in ("rounds", "supports", "best_of"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise PointWeaveError(f"refine {name} must be an integer >= 1, got {value!r}")
+        if not (self.log_range > 0 and math.isfinite(self.log_range)):
+            raise PointWeaveError(f"refine log_range must be a positive number, got {self.log_range!r}")
+        for name in ("prior_weight", "sfm_weight", "sfm_sigma", "color_sigma", "min_texture", "margin"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise PointWeaveError(f"refine {name} must be a finite number >= 0, got {value!r}")
+        if self.smooth_passes < 0:
+            raise PointWeaveError(f"refine smooth_passes must be >= 0, got {self.smooth_passes!r}")
+
+
+#: Named levels (``--refine``): ``off`` is today's render exactly.
+REFINE_LEVELS: dict[str, RefineConfig | None] = {
+    "off": None,
+    "fast": RefineConfig(hypotheses=9, rounds=2, patch=5, supports=3),
+    "full": RefineConfig(),
+}
+
+
+def refine_config(level: str | RefineConfig | None) -> RefineConfig | None:
+    """A level name, a config or None (off) -> the config to run, or None."""
+    if level is None or isinstance(level, RefineConfig):
+        return level
+    if level not in REFINE_LEVELS:
+        raise PointWeaveError(f"unknown refine level {level!r}; valid: {', '.join(REFINE_LEVELS)}")
+    return REFINE_LEVELS[level]
+
+
+@dataclass
+class RefineResult:
+    """``correction``: ``(B, V, h, w)`` e^δ per grid cell; ``changed``: the share of cells moved."""
+
+    correction: Tensor
+    changed: float
+
+
+def nearest_supports(ref_center: Tensor, ref_axis: Tensor, centers: Tensor, axes: Tensor, count: int) -> Tensor:
+    """Indices (≤ ``count``) of the photos nearest the reference camera that look the same way.
+
+    ``ref_center``/``ref_axis`` ``(3,)``, ``centers``/``axes`` ``(S, 3)`` (optical axes, unit). A photo at the
+    reference's own centre (the same photo) or facing away (axis angle over 90°) is never chosen.
+    """
+    dist = (centers - ref_center).norm(dim=-1)
+    scale = dist.max().clamp_min(1e-12)
+    usable = (dist > 1e-6 * scale) & ((axes * ref_axis).sum(-1) > 0)
+    order = torch.argsort(torch.where(usable, dist, torch.full_like(dist, float("inf"))))
+    return order[: int(min(count, int(usable.sum())))]
+
+
+def _gray(images: Tensor) -> Tensor:
+    """``(..., 3, H, W)`` -> ``(..., 1, H, W)`` luminance."""
+    weights = torch.tensor([0.299, 0.587, 0.114], dtype=images.dtype, device=images.device).view(3, 1, 1)
+    return (images * weights).sum(-3, keepdim=True)
+
+
+def _box(x: Tensor, size: int) -> Tensor:
+    """Mean over ``size × size`` windows (replicated border) of ``x`` ``(N, H, W)``.
+
+    Running sums (a difference of cumulative sums per axis): torch's CPU ``avg_pool2d`` took half of a
+    refinement's time; this is the same mean to float32 rounding at a few operations a pixel."""
+    r = size // 2
+    if r == 0:
+        return x
+    padded = F.pad(x[:, None], (r, r, r, r), mode="replicate")[:, 0]
+    zeros_w = padded.new_zeros(*padded.shape[:-1], 1)
+    cw = torch.cat([zeros_w, padded.cumsum(-1)], dim=-1)
+    rows = cw[..., size:] - cw[..., :-size]  # (N, H + 2r, W)
+    zeros_h = rows.new_zeros(rows.shape[0], 1, rows.shape[-1])
+    ch = torch.cat([zeros_h, rows.cumsum(-2)], dim=-2)
+    return (ch[:, size:] - ch[:, :-size]) / (size * size)
+
+
+def _photo_cost(ref_gray: Tensor, depth: Tensor, K_ref: Tensor, c2w_ref: Tensor, sup_gray: Tensor, K_sup: Tensor,
+                w2c_sup: Tensor, cfg: RefineConfig, stride: int) -> tuple[Tensor, Tensor]:
+    """``1 − NCC`` per grid cell and hypothesis against each support, and the cells' texture.
+
+    ``ref_gray`` ``(1, H, W)``; ``depth`` ``(D, H, W)`` per-pixel hypotheses (the predicted depth times e^δ);
+    ``sup_gray`` ``(S, 1, H, W)``. Each support is warped into the reference view at every hypothesis and
+    compared by NCC over ``patch × patch`` windows, then the per-pixel costs are averaged per cell.
+    Returns ``cost`` ``(S, D, h, w)`` (NaN where the support sees under half of the cell) and
+    ``texture`` ``(h, w)`` (the reference's window standard deviation, averaged per cell).
+    """
+    D, H, W = depth.shape
+    size = cfg.patch
+    ref = ref_gray[0]
+    ref_mean = _box(ref[None], size)[0]
+    ref_var = (_box((ref * ref)[None], size)[0] - ref_mean ** 2).clamp_min(0)
+    ref_std = ref_var.sqrt()
+    ys, xs = torch.meshgrid(torch.arange(H, device=depth.device, dtype=torch.float32) + 0.5,
+                            torch.arange(W, device=depth.device, dtype=torch.float32) + 0.5, indexing="ij")
+    homog = torch.stack([xs, ys, torch.ones_like(xs)], dim=-1)  # (H, W, 3)
+    rays_cam = homog @ torch.linalg.inv(K_ref).T  # z = 1
+    costs = []
+    for s in range(sup_gray.shape[0]):
+        rel = w2c_sup[s] @ c2w_ref  # reference camera -> support camera
+        R, t = rel[:3, :3], rel[:3, 3]
+        rot = rays_cam @ R.T  # (H, W, 3)
+        cam = depth[..., None] * rot + t  # (D, H, W, 3)
+        z = cam[..., 2]
+        front = z > 1e-6
+        zs = torch.where(front, z, torch.ones_like(z))
+        uvh = cam @ K_sup[s].T
+        u, v = uvh[..., 0] / zs, uvh[..., 1] / zs
+        inside = front & (u >= 0) & (u <= W) & (v >= 0) & (v <= H)
+        grid = torch.stack([2 * u / W - 1, 2 * v / H - 1], dim=-1)
+        grid = torch.nan_to_num(grid, nan=-2.0, posinf=-2.0, neginf=-2.0).clamp(-2, 2)
+        warped = F.grid_sample(sup_gray[s][None].expand(D, -1, -1, -1), grid, mode="bilinear",
+                               padding_mode="border", align_corners=False)[:, 0]  # (D, H, W)
+        w_mean = _box(warped, size)
+        w_var = (_box(warped * warped, size) - w_mean ** 2).clamp_min(0)
+        cov = _box(warped * ref, size) - w_mean * ref_mean
+        ncc = cov / (w_var.sqrt() * ref_std + 1e-4)
+        cost = (1 - ncc).clamp(0, 2)
+        seen = F.avg_pool2d(inside.float()[:, None], stride)[:, 0]
+        cell = F.avg_pool2d((cost * inside)[:, None], stride)[:, 0] / seen.clamp_min(1e-6)
+        costs.append(torch.where(seen >= 0.5, cell, torch.full_like(cell, float("nan"))))
+    return torch.stack(costs), F.avg_pool2d(ref_std[None, None], stride)[0, 0]
+
+
+def _best_of(costs: Tensor, k: int) -> Tensor:
+    """``(S, ...)`` with NaNs -> ``(...)``: the mean of the ``k`` smallest finite costs (1 where none)."""
+    filled = torch.nan_to_num(costs, nan=float("inf"))
+    k = min(k, costs.shape[0])
+    best = torch.topk(filled, k, dim=0, largest=False).values
+    finite = torch.isfinite(best)
+    total = torch.where(finite, best, torch.zeros_like(best)).sum(0)
+    count = finite.sum(0)
+    return torch.where(count > 0, total / count.clamp_min(1), torch.ones_like(total))
+
+
+def _edge_aware_smooth(cost: Tensor, colors: Tensor, passes: int, sigma: float) -> Tensor:
+    """``cost`` ``(D, h, w)`` averaged over 3 × 3 cells, weighted by ``exp(−|Δcolour|₁ / sigma)``;
+    ``colors`` ``(3, h, w)``."""
+    if passes == 0:
+        return cost
+    D, h, w = cost.shape
+    col = F.pad(colors[None], (1, 1, 1, 1), mode="replicate")
+    neigh = F.unfold(col, 3).view(3, 9, h, w)
+    weight = torch.exp(-(neigh - colors[:, None]).abs().sum(0) / max(sigma, 1e-6))  # (9, h, w)
+    weight = weight / weight.sum(0, keepdim=True)
+    for _ in range(passes):
+        padded = F.pad(cost[None], (1, 1, 1, 1), mode="replicate")
+        cost = (F.unfold(padded, 3).view(D, 9, h, w) * weight[None]).sum(1)
+    return cost
+
+
+def _sweep_view(ref_img: Tensor, ref_cam: Cameras, depth_full: Tensor, delta0: Tensor, sfm_delta: Tensor,
+                sup_img: Tensor, sup_cam: Cameras, stride: int, cfg: RefineConfig,
+                span: float) -> tuple[Tensor, Tensor]:
+    """One round for one context view: ``depth_full`` ``(H, W)`` predicted depth, ``delta0`` ``(h, w)`` the round's
+    centre, ``sfm_delta`` ``(h, w)`` (NaN where no SfM point). Returns δ ``(h, w)`` and moved ``(h, w)``."""
+    h, w = delta0.shape
+    H, W = depth_full.shape
+    D = cfg.hypotheses
+    steps = torch.linspace(-span, span, D, device=delta0.device)
+    delta = delta0[None] + steps[:, None, None]  # (D, h, w)
+    delta_full = F.interpolate(delta[:, None], size=(H, W), mode="nearest")[:, 0]
+    depth = depth_full[None] * torch.exp(delta_full)
+    c2w = c2w_from_w2c(ref_cam.w2c.float())
+    costs, texture = _photo_cost(_gray(ref_img.float()), depth, ref_cam.K.float(), c2w, _gray(sup_img.float()),
+                                 sup_cam.K.float(), sup_cam.w2c.float(), cfg, stride)
+    photo = _best_of(costs, cfg.best_of)  # (D, h, w)
+    photo = torch.where((texture < cfg.min_texture)[None], torch.ones_like(photo), photo)
+    total = photo + cfg.prior_weight * (delta / cfg.log_range) ** 2
+    has_sfm = torch.isfinite(sfm_delta)[None]
+    anchor = torch.clamp(((delta - torch.nan_to_num(sfm_delta)[None]) / max(cfg.sfm_sigma, 1e-6)) ** 2, max=4.0)
+    total = total + torch.where(has_sfm, cfg.sfm_weight * anchor, torch.zeros_like(anchor))
+    colors = F.avg_pool2d(ref_img.float()[None], stride)[0]  # (3, h, w)
+    total = _edge_aware_smooth(total, colors, cfg.smooth_passes, cfg.color_sigma)
+    best = total.argmin(0, keepdim=True)  # (1, h, w)
+    # parabolic sub-step between the winner's neighbours
+    lo, hi = (best - 1).clamp(0, D - 1), (best + 1).clamp(0, D - 1)
+    c0, cm, cp = (total.gather(0, i)[0] for i in (best, lo, hi))
+    denom = cm - 2 * c0 + cp
+    interior = (best[0] > 0) & (best[0] < D - 1) & (denom > 1e-9)
+    frac = torch.where(interior, 0.5 * (cm - cp) / denom.clamp_min(1e-9), torch.zeros_like(denom)).clamp(-0.5, 0.5)
+    new = delta.gather(0, best)[0] + frac * (steps[1] - steps[0])
+    keep = total[D // 2]  # the round's centre (δ = delta0)
+    moved = (keep - c0) > cfg.margin
+    return torch.where(moved, new, delta0), moved
+
+
+def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg: RefineConfig | str | None,
+                  stride: int = 4, sparse_depth: Tensor | None = None) -> RefineResult | None:
+    """The per-cell depth correction of every context view of ``points`` (see the module docstring).
+
+    Args:
+        points: an encoded point set (B scenes, V context views of H × W; ``depths`` ``(B, V, H, W)``).
+        support: more photos of the scene in the same normalized frame, ``images`` ``(B, S, 3, H, W)`` and
+            their cameras, batch ``(B, S)`` (any size: cameras are rescaled to the context's), or None: the
+            context views only.
+        cfg: a :class:`RefineConfig`, a level name, or None / ``"off"`` (returns None).
+        stride: the point grid's stride.
+        sparse_depth: ``(B, V, H, W)`` the SfM points' depth per context view (0 where none), or None.
+    Returns:
+        :class:`RefineResult` with ``correction`` ``(B, V, H/stride, W/stride)``, or None when off.
+    """
+    cfg = refine_config(cfg)
+    if cfg is None:
+        return None
+    B, V, H, W = points.depths.shape
+    if H % stride or W % stride:
+        raise PointWeaveError(f"refine: depth size {H}x{W} is not a multiple of the stride {stride}")
+    h, w = H // stride, W // stride
+    images, cams = points.images, points.cameras
+    if support is not None:
+        sup_images, sup_cams = support
+        if sup_images.shape[-2:] != (H, W):
+            sup_cams = sup_cams.resized(H, W)
+            sup_images = F.interpolate(sup_images.flatten(0, 1).float(), size=(H, W), mode="area").view(
+                B, -1, 3, H, W)
+        pool_images = torch.cat([images.float(), sup_images.to(images.device).float()], dim=1)
+        pool_K = torch.cat([cams.K.float(), sup_cams.K.to(images.device).float()], dim=1)
+        pool_w2c = torch.cat([cams.w2c.float(), sup_cams.w2c.to(images.device).float()], dim=1)
+    else:
+        pool_images, pool_K, pool_w2c = images.float(), cams.K.float(), cams.w2c.float()
+    centers = camera_centers(pool_w2c)  # (B, S', 3)
+    axes = c2w_from_w2c(pool_w2c)[..., :3, 2]
+    # the depth each point was lifted with: the full-resolution depth at the cell centres
+    z0_all = F.avg_pool2d(points.depths.float().flatten(0, 1)[:, None].clamp_min(1e-12).log(), stride)
+    z0_all = z0_all.exp().view(B, V, h, w)
+    correction = torch.ones(B, V, h, w, device=points.device)
+    moved_cells, total_cells = 0, 0
+    for b in range(B):
+        for v in range(V):
+            sel = nearest_supports(centers[b, v], axes[b, v], centers[b], axes[b], cfg.supports)
+            if sel.numel() == 0:
+                continue
+            z0 = z0_all[b, v]
+            depth_full = points.depths[b, v].float()
+            sfm_delta = torch.full_like(z0, float("nan"))
+            if sparse_depth is not None:
+                sp = sparse_depth[b, v].float().to(points.device)
+                # the cell's SfM depth: the nearest point in the cell (max-pool of the inverse depth)
+                inv = F.max_pool2d(torch.where(sp > 0, 1.0 / sp.clamp_min(1e-12), torch.zeros_like(sp))[None, None],
+                                   stride)[0, 0]
+                sfm_delta = torch.where(inv > 0, torch.log(1.0 / inv.clamp_min(1e-12) / z0), sfm_delta)
+            ref_cam = Cameras(cams.K[b, v].float(), cams.w2c[b, v].float(), H, W)
+            sup_cam = Cameras(pool_K[b, sel], pool_w2c[b, sel], H, W)
+            delta = torch.zeros_like(z0)
+            span = cfg.log_range
+            moved = torch.zeros_like(z0, dtype=torch.bool)
+            for _ in range(cfg.rounds):
+                delta, moved_round = _sweep_view(images[b, v], ref_cam, depth_full, delta, sfm_delta,
+                                                 pool_images[b, sel], sup_cam, stride, cfg, span)
+                moved |= moved_round
+                span = 2 * span / (cfg.hypotheses - 1)
+            correction[b, v] = torch.exp(delta)
+            moved_cells += int(moved.sum())
+            total_cells += moved.numel()
+    return RefineResult(correction=correction, changed=moved_cells / max(1, total_cells))
+
+
+def apply_correction(points: PointSet, correction: Tensor, stride: int = 4) -> PointSet:
+    """``points`` with each point moved along its source ray by its cell's ``correction`` ``(B, V, h, w)``, and the
+    full-resolution (and coarse) context depths scaled by it (bilinear up to full resolution)."""
+    B, V, H, W = points.depths.shape
+    h, w = H // stride, W // stride
+    if tuple(correction.shape) != (B, V, h, w):
+        raise PointWeaveError(f"refine: correction of shape {tuple(correction.shape)}, expected {(B, V, h, w)}")
+    cams = points.cameras
+    centers = camera_centers(cams.w2c.float())  # (B, V, 3)
+    view = points.source_view
+    origin = torch.gather(centers, 1, view[..., None].expand(-1, -1, 3))  # (B, M, 3)
+    K = torch.gather(cams.K.float(), 1, view[..., None, None].expand(-1, -1, 3, 3))
+    w2c = torch.gather(cams.w2c.float(), 1, view[..., None, None].expand(-1, -1, 4, 4))
+    pos = points.positions.float()
+    cam = (w2c[..., :3, :3] @ pos[..., None])[..., 0] + w2c[..., :3, 3]
+    uv = (K @ cam[..., None])[..., 0]
+    u = uv[..., 0] / uv[..., 2].clamp_min(1e-12)
+    v = uv[..., 1] / uv[..., 2].clamp_min(1e-12)
+    col = (u / stride).floor().long().clamp(0, w - 1)
+    row = (v / stride).floor().long().clamp(0, h - 1)
+    flat = correction.reshape(B, V * h * w)
+    factor = torch.gather(flat, 1, view * h * w + row * w + col)  # (B, M)
+    positions = origin + (pos - origin) * factor[..., None]
+    log_corr = torch.log(correction.float()).flatten(0, 1)[:, None]
+    full = F.interpolate(log_corr, size=(H, W), mode="bilinear", align_corners=False).view(B, V, H, W).exp()
+    depths = points.depths * full.to(points.depths.dtype)
+    coarse = points.coarse_depths
+    if coarse is not None and tuple(coarse.shape[-2:]) == (h, w):
+        coarse = coarse * correction.to(coarse.dtype)
+    return dataclasses.replace(points, positions=positions.to(points.positions.dtype), depths=depths,
+                               coarse_depths=coarse)
+
+
+def support_indices(scene, context: list[int], exclude: list[int] | tuple[int, ...] = (), count: int = 4) -> list[int]:
+    """Scene views (not in ``context`` or ``exclude``) to refine ``context``'s depths against: for each context
+    view its ``count`` nearest photos by camera centre that look the same way (within 90°), in the order of
+    first use."""
+    import numpy as np
+
+    banned = set(context) | set(exclude)
+    w2c = torch.from_numpy(np.stack([view.w2c for view in scene.views])).double()
+    centers = camera_centers(w2c)
+    axes = c2w_from_w2c(w2c)[:, :3, 2]
+    chosen: list[int] = []
+    for c in context:
+        dist = (centers - centers[c]).norm(dim=-1)
+        ok = torch.tensor([i not in banned for i in range(len(scene.views))]) & ((axes * axes[c]).sum(-1) > 0)
+        order = [int(i) for i in torch.argsort(torch.where(ok, dist, torch.full_like(dist, float("inf"))))
+                 if bool(ok[i])][:count]
+        chosen += [i for i in order if i not in chosen]
+    return chosen
+
+
+def refine_from_scene(points: PointSet, scene, context: list[int], cfg: RefineConfig | str | None,
+                      size: tuple[int, int], exclude: list[int] | tuple[int, ...] = (), stride: int = 4,
+                      sparse_depth: Tensor | None = None) -> tuple[PointSet, RefineResult | None]:
+    """Refine ``points`` (encoded from ``scene``'s views ``context`` by ``prepare_views`` at ``size``) against the
+    scene's other photos (never those in ``exclude``, e.g. an evaluation's targets). Off: ``(points, None)``."""
+    cfg = refine_config(cfg)
+    if cfg is None:
+        return points, None
+    from .views import prepare_views
+
+    extra = support_indices(scene, context, exclude, cfg.supports)
+    support = None
+    if extra:
+        _, sup, _ = prepare_views(scene, context, extra, size=size, sparse_points=False)
+        support = (sup.images.to(points.device), sup.cameras.to(points.device))
+    result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth)
+    return apply_correction(points, result.correction, stride), result
