@@ -30,9 +30,10 @@ from tqdm import tqdm
 from pipelines.evaluation.baselines import forward_splat, nearest_view
 from pipelines.evaluation.metrics import edge_scores, psnr, sharpness_ratio, ssim
 from pointweave.atomic import atomic_file
-from pointweave.depth_refine import refine_from_scene
+from pointweave.depth_refine import RefineConfig, refine_from_scene
 from pointweave.errors import PointWeaveError
 from pointweave.images import save_image
+from pointweave.model.agreement import AgreementConfig, drop_contradicted
 from pointweave.options import RenderOptions
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
@@ -54,7 +55,8 @@ class EvalConfig:
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
     sparse_points: bool = True         # give a sparse-depth backbone the Scene's SfM points (issue #17)
-    refine: str = "off"                # depth refinement against the Scene's other photos (never the targets)
+    refine: str | RefineConfig = "off"  # depth refinement against the Scene's other photos (never the targets)
+    agreement: AgreementConfig | None = None  # drop points another context view contradicts (after refine)
 
 
 def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:
@@ -151,6 +153,8 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
         if points is not None and cfg.refine != "off":
             points, _ = refine_from_scene(points, scene, context, cfg.refine, cfg.size, exclude=targets,
                                           sparse_depth=ctx.sparse_depth)
+        if points is not None and cfg.agreement is not None:
+            points, _ = drop_contradicted(points, cfg.agreement)
         if "model" in cfg.methods:
             renders["model"] = model.render(points, tgt.cameras, cfg.options).image[0]
         if "no_retrieval" in cfg.methods:

@@ -48,7 +48,7 @@ from ..options import PointBudget
 from .points import PointSet
 
 __all__ = ["PointBudget", "apply_budget", "keep_mask", "BUDGET_SETTINGS", "budget_setting", "parse_budget",
-           "take_points"]
+           "take_points", "take_mask"]
 
 #: Named budgets that ``pointweave bench`` compares (the issue's "stride 4, stride 8 and the pruning levels").
 BUDGET_SETTINGS: dict[str, PointBudget] = {
@@ -212,7 +212,12 @@ def apply_budget(points: PointSet, budget: PointBudget | None, stride: int = 4, 
     """
     if budget is None or budget.is_identity or (training and not budget.in_training) or points.num_points == 0:
         return points
-    keep = keep_mask(points, budget, stride)  # (B, M)
+    return take_mask(points, keep_mask(points, budget, stride))
+
+
+def take_mask(points: PointSet, keep: Tensor) -> PointSet:
+    """The points where ``keep`` ``(B, M)`` is True; every batch element keeps as many as the one keeping most
+    (the others are topped up with their own dropped points, most confident first), in their original order."""
     counts = keep.sum(1)
     target = int(counts.max())
     if target == points.num_points:
