@@ -13,6 +13,7 @@ model and the device (see :meth:`RenderOptions.plan`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Literal
 
@@ -20,7 +21,8 @@ import torch
 
 from .errors import PointWeaveError
 
-__all__ = ["PointBudget", "RenderOptions", "RenderPlan", "KNN_BACKENDS", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
+__all__ = ["PointBudget", "RefineConfig", "REFINE_LEVELS", "RefineLevel", "AgreementConfig", "RenderOptions",
+           "RenderPlan", "KNN_BACKENDS", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
            "FUSED_CPU_CHUNK", "MIN_CHUNK"]
 
 KNN_BACKENDS = ("auto", "kdtree", "torch")
@@ -121,6 +123,89 @@ class PointBudget:
         return text + (f" ({', '.join(extras)})" if extras else "")
 
 
+RefineLevel = Literal["off", "fast", "full"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """How the plane sweep runs (see the module docstring for the steps).
+
+    Attributes:
+        hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
+        log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
+        rounds: sweeps, each round the last result with a range of two hypothesis steps.
+        patch: NCC window side in pixels (odd).
+        supports: photos compared per context view (the nearest by camera centre).
+        best_of: supports averaged per hypothesis (the best ones: occlusion-robust).
+        prior_weight: cost of δ = ``log_range`` under the prior (quadratic in δ).
+        sfm_weight: cost of a δ ``sfm_sigma`` away from a cell's SfM point (quadratic, capped at 4×).
+        sfm_sigma: log-depth scale of the SfM anchor.
+        smooth_passes: 3 × 3 edge-aware averages of the cost volume.
+        color_sigma: colour difference (L1 over RGB in [0, 1]) at which a neighbour's weight is e⁻¹.
+        min_texture: reference patch standard deviation (grey, [0, 1]) below which a cell has no
+            photometric evidence.
+        margin: aggregated cost a new depth must save over δ = 0 to be taken.
+    """
+
+    hypotheses: int = 17
+    log_range: float = 0.3
+    rounds: int = 2
+    patch: int = 7
+    supports: int = 4
+    best_of: int = 2
+    prior_weight: float = 0.05
+    sfm_weight: float = 0.2
+    sfm_sigma: float = 0.05
+    smooth_passes: int = 2
+    color_sigma: float = 0.15
+    min_texture: float = 0.01
+    margin: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.hypotheses, int) and self.hypotheses >= 3 and self.hypotheses % 2 == 1):
+            raise PointWeaveError(f"refine hypotheses must be an odd integer >= 3, got {self.hypotheses!r}")
+        if not (isinstance(self.patch, int) and self.patch >= 1 and self.patch % 2 == 1):
+            raise PointWeaveError(f"refine patch must be an odd integer >= 1, got {self.patch!r}")
+        for name in ("rounds", "supports", "best_of"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise PointWeaveError(f"refine {name} must be an integer >= 1, got {value!r}")
+        if not (self.log_range > 0 and math.isfinite(self.log_range)):
+            raise PointWeaveError(f"refine log_range must be a positive number, got {self.log_range!r}")
+        for name in ("prior_weight", "sfm_weight", "sfm_sigma", "color_sigma", "min_texture", "margin"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise PointWeaveError(f"refine {name} must be a finite number >= 0, got {value!r}")
+        if self.smooth_passes < 0:
+            raise PointWeaveError(f"refine smooth_passes must be >= 0, got {self.smooth_passes!r}")
+
+
+#: Named levels (``--refine``): ``off`` is today's render exactly.
+REFINE_LEVELS: dict[str, RefineConfig | None] = {
+    "off": None,
+    "fast": RefineConfig(hypotheses=9, rounds=2, patch=5, supports=3),
+    "full": RefineConfig(),
+}
+
+
+@dataclass(frozen=True)
+class AgreementConfig:
+    """Attributes: ``tolerance`` log-depth margin of the free-space test; ``window`` the erosion's side in pixels
+    (odd); ``min_views`` the number of other views that must contradict a point to drop it."""
+
+    tolerance: float = 0.1
+    window: int = 5
+    min_views: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.tolerance >= 0:
+            raise PointWeaveError(f"agreement tolerance must be >= 0, got {self.tolerance!r}")
+        if not (isinstance(self.window, int) and self.window >= 1 and self.window % 2 == 1):
+            raise PointWeaveError(f"agreement window must be an odd integer >= 1, got {self.window!r}")
+        if not (isinstance(self.min_views, int) and self.min_views >= 1):
+            raise PointWeaveError(f"agreement min_views must be an integer >= 1, got {self.min_views!r}")
+
+
 def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -153,6 +238,11 @@ class RenderOptions:
             (``pointweave bench --decoder-precisions float32 bfloat16``, 1 thread) it pays only for a
             wide decoder: the ``paper`` preset renders 256², K = 20 about 14 % faster (1396 -> 1210
             ms), the narrow ``cpu`` one as fast or slower (505 -> 553 ms).
+        refine: depth refinement at encode time against the support photos ``encode`` is given (the scene's other
+            photos; :mod:`pointweave.model.refine`): a level name (``"off"``: the feed-forward points exactly,
+            ``"fast"``, ``"full"``) or a :class:`~pointweave.model.refine.RefineConfig`.
+        agreement: the cross-view agreement filter at encode time (:mod:`pointweave.model.agreement`): an
+            :class:`~pointweave.model.agreement.AgreementConfig`, or None: every point is kept.
         decoder_border: pixels of edge-replicated decoder input added round the frame and cropped off
             again (0: none), so the decoder's zero padding does not draw a coloured line along the
             frame's edge. Shipped weights, 256², ``pointweave eval``'s 10 triplets: fox 26.46 -> 26.52
@@ -170,10 +260,21 @@ class RenderOptions:
     retrieval: bool = True
     decoder_precision: Literal["float32", "bfloat16"] = "float32"
     decoder_border: int = 4
+    refine: RefineLevel | RefineConfig = "off"
+    agreement: AgreementConfig | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.point_budget, dict):  # from asdict() output (JSON, checkpoints)
             object.__setattr__(self, "point_budget", PointBudget(**self.point_budget))
+        if isinstance(self.refine, dict):
+            object.__setattr__(self, "refine", RefineConfig(**self.refine))
+        if isinstance(self.agreement, dict):
+            object.__setattr__(self, "agreement", AgreementConfig(**self.agreement))
+        if not (isinstance(self.refine, RefineConfig) or self.refine in REFINE_LEVELS):
+            raise PointWeaveError(f"unknown refine level {self.refine!r}; valid: {', '.join(REFINE_LEVELS)} "
+                                  "(or a RefineConfig)")
+        if self.agreement is not None and not isinstance(self.agreement, AgreementConfig):
+            raise PointWeaveError(f"render option agreement must be an AgreementConfig or None, got {self.agreement!r}")
         if self.K is not None and not (_is_int(self.K) and self.K >= 1):
             raise PointWeaveError(f"render option K must be an integer >= 1 (or None for the model's), got {self.K!r}")
         if self.k_min is not None and not (_is_int(self.k_min) and self.k_min >= 0):

@@ -71,7 +71,7 @@ def _warn_untrained(preset: str) -> None:
 def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None = None,
                device: str | torch.device = "cpu", allow_untrained: bool = False,
                seed: int = 0, point_budget: str | None = None, k_min: int | None = None,
-               decoder_precision: str | None = None):
+               decoder_precision: str | None = None, refine: str | None = None, agreement: str | float | None = None):
     """A PointWeave in eval mode on ``device``, and its :class:`ModelInfo`.
 
     Args:
@@ -87,6 +87,8 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             Goes into ``ModelInfo.options``.
         decoder_precision: inference option ``"float32"``/``"bfloat16"`` (``--decoder-precision``); None keeps
             the default. Goes into ``ModelInfo.options``.
+        refine, agreement: inference options (``--refine LEVEL``, ``--agreement TOL|off``); None keeps the
+            default. Go into ``ModelInfo.options``.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -109,7 +111,7 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             torch.manual_seed(seed)
             model = PointWeave(cfg)
         _warn_untrained(name)
-        options = _with_overrides(RenderOptions(), point_budget, k_min, decoder_precision)
+        options = _with_overrides(RenderOptions(), point_budget, k_min, decoder_precision, refine, agreement)
         return model.to(device).eval(), ModelInfo(name, None, False, cfg, options)
 
     payload = load_checkpoint(checkpoint, expected_preset=preset, map_location="cpu")
@@ -124,13 +126,31 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
     except RuntimeError as err:
         first = str(err).strip().splitlines()[0][:160]
         raise CheckpointError(f"{checkpoint}: weights do not fit preset {payload['preset']!r} ({first})") from None
-    options = _with_overrides(stored, point_budget, k_min, decoder_precision)
+    options = _with_overrides(stored, point_budget, k_min, decoder_precision, refine, agreement)
     return model.to(device).eval(), ModelInfo(str(payload["preset"]), str(checkpoint), True, cfg, options)
 
 
+def parse_agreement(text: str | float):
+    """``"off"`` -> None; a log-depth tolerance (``"0.1"``) -> an :class:`~pointweave.options.AgreementConfig`."""
+    from .options import AgreementConfig
+
+    if isinstance(text, str) and text.strip().lower() == "off":
+        return None
+    try:
+        tolerance = float(text)
+    except ValueError:
+        raise PointWeaveError(f"agreement must be 'off' or a log-depth tolerance such as 0.1, got {text!r}") from None
+    return AgreementConfig(tolerance=tolerance)
+
+
 def _with_overrides(options: RenderOptions, point_budget: str | None, k_min: int | None,
-                    decoder_precision: str | None = None) -> RenderOptions:
+                    decoder_precision: str | None = None, refine: str | None = None,
+                    agreement: str | float | None = None) -> RenderOptions:
     """The render-time choices a command line may override; none is a property of the weights."""
+    if refine is not None:
+        options = dataclasses.replace(options, refine=refine)  # RenderOptions names the valid levels
+    if agreement is not None:
+        options = dataclasses.replace(options, agreement=parse_agreement(agreement))
     if point_budget is not None:
         from .model.budget import parse_budget
 

@@ -20,7 +20,8 @@ from .scene import Scene
 from .scene_points import scene_view_points
 from .sparse_depth import rasterize_sparse_depth
 
-__all__ = ["Views", "prepare_views", "fit_image", "fit_intrinsics", "center_crop_box", "DEFAULT_NEAR", "DEFAULT_FAR"]
+__all__ = ["Views", "prepare_views", "prepare_with_support", "support_indices", "fit_image", "fit_intrinsics",
+           "center_crop_box", "DEFAULT_NEAR", "DEFAULT_FAR"]
 
 # Used only when a Scene carries no near/far (ingest always writes them), in the
 # normalized frame where the context cameras lie within 1/1.35 of each other.
@@ -173,3 +174,38 @@ def prepare_views(
         ctx.sparse_depth = (torch.stack(maps) / sim.scale).unsqueeze(0)
     tgt = pack(slice(V, None), images[V:] if load_target_images else None) if targets else None
     return ctx, tgt, sim
+
+
+def support_indices(scene: Scene, context: list[int], exclude: list[int] | tuple[int, ...] = (),
+                    count: int = 4) -> list[int]:
+    """Scene views to refine ``context``'s depths against (``pointweave.model.refine``): for each context view its
+    ``count`` nearest photos by camera centre that look the same way (within 90°), never a context view or
+    one in ``exclude`` (an evaluation's targets), in the order of first use."""
+    banned = set(context) | set(exclude)
+    w2c = torch.from_numpy(np.stack([view.w2c for view in scene.views])).double()
+    c2w = torch.linalg.inv(w2c)
+    centers, axes = c2w[:, :3, 3], c2w[:, :3, 2]
+    allowed = torch.tensor([i not in banned for i in range(len(scene.views))])
+    chosen: list[int] = []
+    for c in context:
+        ok = allowed & ((axes * axes[c]).sum(-1) > 0)
+        dist = torch.where(ok, (centers - centers[c]).norm(dim=-1), torch.full((len(scene.views),), float("inf")))
+        nearest = [int(i) for i in torch.argsort(dist, stable=True)[: int(ok.sum())]][:count]
+        chosen += [i for i in nearest if i not in chosen]
+    return chosen
+
+
+def prepare_with_support(scene: Scene, context: list[int], targets: list[int] | None = None,
+                         support_count: int = 0, size: tuple[int, int] | None = None,
+                         **kwargs) -> tuple[Views, Views | None, Views | None, Similarity]:
+    """:func:`prepare_views` plus the Scene's support photos for depth refinement (:func:`support_indices`, never
+    a target), in the context's normalized frame: ``(context, targets or None, support or None, similarity)``."""
+    targets = list(targets or [])
+    if support_count > 0 and not kwargs.get("load_target_images", True):
+        raise ValueError("support photos need their images: load_target_images must stay True")
+    extra = support_indices(scene, context, targets, support_count) if support_count > 0 else []
+    ctx, tgt, sim = prepare_views(scene, context, targets + extra, size=size, **kwargs)
+    if tgt is None:
+        return ctx, None, None, sim
+    n = len(targets)
+    return ctx, (tgt[:n] if n else None), (tgt[n:] if extra else None), sim

@@ -15,7 +15,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pointweave.cameras import Cameras
-from pointweave.depth_refine import (
+from pointweave.errors import PointWeaveError
+from pointweave.model.agreement import AgreementConfig, contradicted, drop_contradicted
+from pointweave.model.points import PointSet, lift_points
+from pointweave.model.refine import (
     REFINE_LEVELS,
     RefineConfig,
     apply_correction,
@@ -23,9 +26,6 @@ from pointweave.depth_refine import (
     refine_config,
     refine_depths,
 )
-from pointweave.errors import PointWeaveError
-from pointweave.model.agreement import AgreementConfig, contradicted, drop_contradicted
-from pointweave.model.points import PointSet, lift_points
 
 S = 4
 H = W = 64

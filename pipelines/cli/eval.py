@@ -10,8 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-from pointweave.depth_refine import REFINE_LEVELS
-
 HELP = "Evaluate PSNR/SSIM/LPIPS of the model and the baselines on scenes (Scene or dataset folders)."
 
 
@@ -37,9 +35,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-normalize", action="store_true", help="skip LagerNVS normalization (ablation)")
     parser.add_argument("--no-sparse-points", action="store_true",
                         help="do not give a sparse-depth model (cpu-sparse) the Scenes' SfM points (ablation)")
-    parser.add_argument("--refine", default="off", choices=list(REFINE_LEVELS),
-                        help="refine each context view's depth against the Scene's other photos (never the "
-                             "targets) before rendering; off: the feed-forward render")
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
     parser.add_argument("--grids", type=number_in(int, 0, 1000), default=4,
                         help="PNG grids per scene (target | render | error)")
@@ -83,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
         jobs.append((path, scene, index))
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed, point_budget=args.point_budget, k_min=args.k_min,
-                             decoder_precision=args.decoder_precision)
+                             decoder_precision=args.decoder_precision, refine=args.refine,
+                             agreement=args.agreement)
     lpips = load_lpips_vgg(args.vgg16_weights, device=args.device)
     if lpips is None:
         print("pointweave eval: LPIPS-VGG unavailable (no VGG16 ImageNet weights on disk; pass --vgg16-weights); "
@@ -91,8 +87,7 @@ def run(args: argparse.Namespace) -> int:
     options = dataclasses.replace(info.options, K=args.K)  # the model's defaults, --point-budget, --k-min, --K
     cfg = EvalConfig(size=tuple(args.size), options=options, methods=tuple(args.methods),
                      normalize=not args.no_normalize, grids=args.grids,
-                     sparse_points=not getattr(args, "no_sparse_points", False),
-                     refine=getattr(args, "refine", "off"))
+                     sparse_points=not getattr(args, "no_sparse_points", False))
     rows = []
     t0 = time.perf_counter()
     staging = out.with_name(f".{out.name}.partial")
@@ -106,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         meta = {"inputs": [str(p) for p in args.inputs], "size": list(cfg.size), "K": options.K or model.cfg.knn_k,
                 "k_min": options.k_min, "decoder_precision": options.decoder_precision,
                 "point_budget": dataclasses.asdict(model.budget_for(options)),
-                "normalize": cfg.normalize, "sparse_points": cfg.sparse_points, "refine": cfg.refine,
+                "normalize": cfg.normalize, "sparse_points": cfg.sparse_points, "refine": str(options.refine),
+                "agreement": None if options.agreement is None else options.agreement.tolerance,
                 "gap": args.gap, "checkpoint": str(info.checkpoint) if info else None,
                 "preset": getattr(info, "preset", None), "untrained": bool(args.untrained),
                 "lpips": "available" if lpips is not None else "unavailable", "seconds": time.perf_counter() - t0}

@@ -63,6 +63,18 @@ def budget_type(text: str) -> str:
     return text
 
 
+def agreement_type(text: str) -> str:
+    """argparse type for ``--agreement``: checked here, kept as text."""
+    from pointweave.errors import PointWeaveError
+    from pointweave.pretrained import parse_agreement
+
+    try:
+        parse_agreement(text)
+    except PointWeaveError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
 def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True, k_min: bool = True) -> None:
     """The model flags; ``point_budget`` adds ``--point-budget`` (commands that encode, not those that
     train or render already-encoded points), ``k_min`` adds ``--k-min`` (commands that render)."""
@@ -87,7 +99,14 @@ def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = Tr
     if not point_budget:
         return
     from pointweave.model.budget import BUDGET_SETTINGS
+    from pointweave.model.refine import REFINE_LEVELS
 
+    group.add_argument("--refine", default=None, choices=list(REFINE_LEVELS),
+                       help="refine each context view's depth against the scene's other photos before rendering "
+                            "(off: the feed-forward points; default: the preset's)")
+    group.add_argument("--agreement", default=None, type=agreement_type, metavar="TOL|off",
+                       help="drop points another context view sees through by more than TOL in log depth "
+                            "(off: keep every point; default: the preset's)")
     group.add_argument("--point-budget", default=None, type=budget_type, metavar="NAME",
                        help="points kept at encode time: " + ", ".join(BUDGET_SETTINGS)
                        + ", or MODE:key=value,... (default: the preset's; 'adaptive' thins to stride 8 where "
@@ -160,7 +179,7 @@ def config_from_args(args: argparse.Namespace):
         "contact_frames": "contact_frames", "crf": "crf", "scene_dir": "scene_dir", "reingest": "reingest",
         "overwrite": "overwrite", "seed": "seed", "adapt_seconds": "adapt_seconds",
         "fixed_context": "fixed_context", "output_format": "output_format", "blend": "blend",
-        "transition": "transition",
+        "transition": "transition", "refine": "refine", "agreement": "agreement",
     }
     kwargs = {field: getattr(args, arg) for arg, field in names.items() if hasattr(args, arg)}
     kwargs["progress"] = not getattr(args, "quiet", False)

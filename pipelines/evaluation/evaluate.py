@@ -30,13 +30,12 @@ from tqdm import tqdm
 from pipelines.evaluation.baselines import forward_splat, nearest_view
 from pipelines.evaluation.metrics import edge_scores, psnr, sharpness_ratio, ssim
 from pointweave.atomic import atomic_file
-from pointweave.depth_refine import RefineConfig, refine_from_scene
 from pointweave.errors import PointWeaveError
 from pointweave.images import save_image
-from pointweave.model.agreement import AgreementConfig, drop_contradicted
+from pointweave.model.refine import support_count
 from pointweave.options import RenderOptions
 from pointweave.scene import Scene
-from pointweave.views import prepare_views
+from pointweave.views import prepare_with_support
 
 __all__ = ["EvalConfig", "photo_set_index", "spread_index", "load_index", "evaluate_scene", "summarize",
            "write_outputs", "error_map", "METHODS", "METRICS"]
@@ -55,8 +54,6 @@ class EvalConfig:
     normalize: bool = True
     grids: int = 4                     # PNG grids (target | render | error) written per scene
     sparse_points: bool = True         # give a sparse-depth backbone the Scene's SfM points (issue #17)
-    refine: str | RefineConfig = "off"  # depth refinement against the Scene's other photos (never the targets)
-    agreement: AgreementConfig | None = None  # drop points another context view contradicts (after refine)
 
 
 def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:
@@ -143,18 +140,14 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
     grids_written = 0
     for key, entry in tqdm(index.items(), desc=f"eval {scene_name}", unit="entry", leave=False):
         context, targets = entry["context"], entry["target"]
-        ctx, tgt, _ = prepare_views(scene, context, targets, size=cfg.size, normalize=cfg.normalize,
-                                    sparse_points=cfg.sparse_points and getattr(model, "reads_sparse_depth", True))
+        ctx, tgt, support, _ = prepare_with_support(
+            scene, context, targets, support_count=support_count(cfg.options), size=cfg.size,
+            normalize=cfg.normalize, sparse_points=cfg.sparse_points and getattr(model, "reads_sparse_depth", True))
         ctx, tgt = ctx.to(device), tgt.to(device)
         gt = tgt.images[0]  # (T, 3, H, W)
         renders: dict[str, torch.Tensor] = {}
         need_points = {"model", "no_retrieval", "splat"} & set(cfg.methods)
-        points = model.encode(ctx, cfg.options) if need_points else None
-        if points is not None and cfg.refine != "off":
-            points, _ = refine_from_scene(points, scene, context, cfg.refine, cfg.size, exclude=targets,
-                                          sparse_depth=ctx.sparse_depth)
-        if points is not None and cfg.agreement is not None:
-            points, _ = drop_contradicted(points, cfg.agreement)
+        points = model.encode(ctx, cfg.options, support) if need_points else None
         if "model" in cfg.methods:
             renders["model"] = model.render(points, tgt.cameras, cfg.options).image[0]
         if "no_retrieval" in cfg.methods:

@@ -73,6 +73,8 @@ class FlythroughConfig:
             encode time instead of the preset's default; None keeps the preset's.
         k_min: adaptive K per pixel (``PointWeave.render(k_min=...)``); None keeps the preset's.
         decoder_precision: ``"float32"``/``"bfloat16"`` (:class:`pointweave.options.RenderOptions`); None: float32.
+        refine: depth refinement level against the scene's other photos (``--refine``); None: the preset's.
+        agreement: ``"off"`` or a log-depth tolerance of the cross-view agreement filter; None: the preset's.
         contact_frames: frames on the contact sheet.
         crf: x264 quality (lower is better).
         ply: also export the encoded points to this PLY (see :mod:`pointweave.ply`).
@@ -103,6 +105,8 @@ class FlythroughConfig:
     point_budget: str | None = None
     k_min: int | None = None
     decoder_precision: str | None = None
+    refine: str | None = None
+    agreement: str | None = None
     contact_frames: int = 8
     crf: int = 18
     ply: str | None = None

@@ -75,14 +75,17 @@ class ContextRenderer:
 
     def encoded(self, key: frozenset) -> tuple:
         """``(PointSet, Similarity)`` of a set of the plan, from the cache or encoded now."""
-        from pointweave.views import prepare_views
+        from pointweave.model.refine import support_count
+        from pointweave.views import prepare_with_support
 
         def encode():
             t0 = time.perf_counter()
             with torch.inference_mode():
-                ctx, _, sim = prepare_views(self.scene, self.plan.orders[key], size=self.encode_size,
-                                            sparse_points=getattr(self.model, "reads_sparse_depth", True))
-                points = self.model.encode(ctx.to(self.device), self.options)
+                ctx, _, support, sim = prepare_with_support(
+                    self.scene, self.plan.orders[key], support_count=support_count(self.options),
+                    size=self.encode_size, sparse_points=getattr(self.model, "reads_sparse_depth", True))
+                points = self.model.encode(ctx.to(self.device), self.options,
+                                           None if support is None else support.to(self.device))
             self.encode_s += time.perf_counter() - t0
             return points, sim
 

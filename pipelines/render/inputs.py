@@ -146,7 +146,7 @@ def prepare_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: P
     t0 = time.perf_counter()
     model, info = load_model(cfg.preset, cfg.checkpoint, device=device, allow_untrained=cfg.untrained,
                              seed=cfg.seed, point_budget=cfg.point_budget, k_min=cfg.k_min,
-                             decoder_precision=cfg.decoder_precision)
+                             decoder_precision=cfg.decoder_precision, refine=cfg.refine, agreement=cfg.agreement)
     stages["load_model"] = time.perf_counter() - t0
     if cfg.adapt_seconds > 0:
         # the accuracy end of the dial: fine-tune on this scene's own photos first
@@ -178,7 +178,8 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
     """Ingest if needed, load the model, choose the covering context set and its normalization
     (the path frame) and, with ``encode``, encode it (``export-ply``, ``--fixed-context``, ``--ply``)."""
     from ingest.select import select_context
-    from pointweave.views import prepare_views
+    from pointweave.model.refine import support_count
+    from pointweave.views import prepare_with_support
 
     scene, model, info, how = prepare_input(source, cfg, scene_dir, stages)
     t0 = time.perf_counter()
@@ -192,9 +193,11 @@ def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Pa
         sim, near, far = _path_frame(scene, context)
         return Encoded(scene, None, sim, context, enc_size, model, info, near, far, how)
     with torch.inference_mode():
-        ctx, _, sim = prepare_views(scene, context, size=enc_size,
-                                    sparse_points=getattr(model, "reads_sparse_depth", True))
-        points = model.encode(ctx.to(resolve_device(cfg.device)), info.options)
+        ctx, _, support, sim = prepare_with_support(scene, context, support_count=support_count(info.options),
+                                                    size=enc_size,
+                                                    sparse_points=getattr(model, "reads_sparse_depth", True))
+        device = resolve_device(cfg.device)
+        points = model.encode(ctx.to(device), info.options, None if support is None else support.to(device))
     near, far = float(ctx.near.min()), float(ctx.far.max())
     stages["encode"] += time.perf_counter() - t0
     say(cfg.progress, f"encoded {V} context views ({', '.join(scene.views[i].name for i in context)}) at "

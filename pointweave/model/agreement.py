@@ -15,39 +15,21 @@ point would go, is left as it is.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..errors import PointWeaveError
+from ..options import AgreementConfig
 from .budget import take_mask
 from .points import PointSet
 
 __all__ = ["AgreementConfig", "contradicted", "drop_contradicted"]
 
 
-@dataclass(frozen=True)
-class AgreementConfig:
-    """Attributes: ``tolerance`` log-depth margin of the free-space test; ``window`` the erosion's side in pixels
-    (odd); ``min_views`` the number of other views that must contradict a point to drop it."""
-
-    tolerance: float = 0.1
-    window: int = 5
-    min_views: int = 1
-
-    def __post_init__(self) -> None:
-        if not self.tolerance >= 0:
-            raise PointWeaveError(f"agreement tolerance must be >= 0, got {self.tolerance!r}")
-        if not (isinstance(self.window, int) and self.window >= 1 and self.window % 2 == 1):
-            raise PointWeaveError(f"agreement window must be an odd integer >= 1, got {self.window!r}")
-        if not (isinstance(self.min_views, int) and self.min_views >= 1):
-            raise PointWeaveError(f"agreement min_views must be an integer >= 1, got {self.min_views!r}")
-
-
-def contradicted(points: PointSet, cfg: AgreementConfig = AgreementConfig()) -> Tensor:
-    """``(B, M)`` long: how many other context views contradict each point (see the module docstring)."""
+def contradicted(points: PointSet, cfg: AgreementConfig | None = None) -> Tensor:
+    """``(B, M)`` long: how many other context views contradict each point (see the module docstring);
+    ``cfg`` None: the defaults."""
+    cfg = cfg or AgreementConfig()
     B, V, H, W = points.depths.shape
     counts = torch.zeros(points.positions.shape[:2], dtype=torch.long, device=points.device)
     if V < 2:
@@ -74,11 +56,12 @@ def contradicted(points: PointSet, cfg: AgreementConfig = AgreementConfig()) -> 
     return counts
 
 
-def drop_contradicted(points: PointSet, cfg: AgreementConfig = AgreementConfig()) -> tuple[PointSet, float]:
+def drop_contradicted(points: PointSet, cfg: AgreementConfig | None = None) -> tuple[PointSet, float]:
     """``points`` without those contradicted by at least ``cfg.min_views`` other views, and the share dropped.
 
     A batch element whose every point is contradicted keeps them all; batch elements keep equal counts
     (:func:`~pointweave.model.budget.take_mask` tops the others up)."""
+    cfg = cfg or AgreementConfig()
     keep = contradicted(points, cfg) < cfg.min_views
     none_left = ~keep.any(1, keepdim=True)
     keep = keep | none_left

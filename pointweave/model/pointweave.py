@@ -28,11 +28,13 @@ from ..options import DEFAULT_CHUNK, FUSED_CPU_CHUNK, PointBudget, RenderOptions
 from ..presets import get_preset, preset_budget
 from ..views import Views
 from . import fused
+from .agreement import drop_contradicted
 from .attention import RayPointAttention
 from .backbone import DepthBackbone, depth_from_tau
 from .budget import apply_budget
 from .decoder import NAFDecoder
 from .points import PointHeads, PointSet, lift_points
+from .refine import refine_point_set
 from .retrieval import retrieval_views
 from .stages import (
     NUM_CUES,
@@ -130,13 +132,15 @@ class PointWeave(nn.Module):
         return counts
 
     # ------------------------------------------------------------------ §3.1
-    def encode(self, context: Views, options: RenderOptions | None = None) -> PointSet:
+    def encode(self, context: Views, options: RenderOptions | None = None, support: Views | None = None) -> PointSet:
         """Context views (normalized frame) -> :class:`PointSet`. Runs once per scene.
 
         ``context.images`` ``(B, V, 3, H, W)`` with V ≥ 2 and H, W multiples of the stride;
         ``context.cameras`` batch ``(B, V)``; ``context.near/far`` ``(B, V)``; ``context.sparse_depth``
-        ``(B, V, H, W)`` or None (read only by a backbone with ``sparse_depth_input``). ``options.point_budget``
-        (None: the model's default) thins the points at the end.
+        ``(B, V, H, W)`` or None (read only by a backbone with ``sparse_depth_input``). Then, as ``options`` say:
+        ``refine`` corrects each view's depth against the other context views and ``support`` (more photos of the
+        scene, same frame, batch ``(B, S)``), ``agreement`` drops points another view contradicts, and
+        ``point_budget`` (None: the model's default) thins the points.
         """
         images = context.images
         if images is None or images.ndim != 5 or images.shape[2] != 3:
@@ -181,6 +185,13 @@ class PointWeave(nn.Module):
             far=far,
             coarse_depths=out.coarse_depth,
         )
+        if options is not None and options.refine != "off":
+            sup = None
+            if support is not None and support.images is not None:
+                sup = (support.images.to(images.device), support.cameras.to(images.device))
+            points, _ = refine_point_set(points, sup, options.refine, stride=s, sparse_depth=sparse)
+        if options is not None and options.agreement is not None:
+            points, _ = drop_contradicted(points, options.agreement)
         # the adaptive point budget (issue #7): inference only unless the budget says in_training
         return apply_budget(points, self.budget_for(options), stride=s, training=self.training)
 

@@ -29,84 +29,24 @@ the point set unchanged.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .cameras import Cameras, c2w_from_w2c, camera_centers
-from .errors import PointWeaveError
-from .model.points import PointSet
+from ..cameras import Cameras, c2w_from_w2c, camera_centers
+from ..errors import PointWeaveError
+from ..options import REFINE_LEVELS, RefineConfig, RefineLevel
+from .points import PointSet
 
 __all__ = ["RefineConfig", "REFINE_LEVELS", "RefineLevel", "refine_config", "refine_depths", "RefineResult",
-           "apply_correction", "nearest_supports"]
+           "apply_correction", "nearest_supports", "refine_point_set", "support_count"]
 
-RefineLevel = Literal["off", "fast", "full"]
-
-
-@dataclass(frozen=True)
-class RefineConfig:
-    """How the plane sweep runs (see the module docstring for the steps).
-
-    Attributes:
-        hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
-        log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
-        rounds: sweeps, each round the last result with a range of two hypothesis steps.
-        patch: NCC window side in pixels (odd).
-        supports: photos compared per context view (the nearest by camera centre).
-        best_of: supports averaged per hypothesis (the best ones: occlusion-robust).
-        prior_weight: cost of δ = ``log_range`` under the prior (quadratic in δ).
-        sfm_weight: cost of a δ ``sfm_sigma`` away from a cell's SfM point (quadratic, capped at 4×).
-        sfm_sigma: log-depth scale of the SfM anchor.
-        smooth_passes: 3 × 3 edge-aware averages of the cost volume.
-        color_sigma: colour difference (L1 over RGB in [0, 1]) at which a neighbour's weight is e⁻¹.
-        min_texture: reference patch standard deviation (grey, [0, 1]) below which a cell has no
-            photometric evidence.
-        margin: aggregated cost a new depth must save over δ = 0 to be taken.
-    """
-
-    hypotheses: int = 17
-    log_range: float = 0.3
-    rounds: int = 2
-    patch: int = 7
-    supports: int = 4
-    best_of: int = 2
-    prior_weight: float = 0.05
-    sfm_weight: float = 0.2
-    sfm_sigma: float = 0.05
-    smooth_passes: int = 2
-    color_sigma: float = 0.15
-    min_texture: float = 0.01
-    margin: float = 0.02
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.hypotheses, int) and self.hypotheses >= 3 and self.hypotheses % 2 == 1):
-            raise PointWeaveError(f"refine hypotheses must be an odd integer >= 3, got {self.hypotheses!r}")
-        if not (isinstance(self.patch, int) and self.patch >= 1 and self.patch % 2 == 1):
-            raise PointWeaveError(f"refine patch must be an odd integer >= 1, got {self.patch!r}")
-        for name in ("rounds", "supports", "best_of"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise PointWeaveError(f"refine {name} must be an integer >= 1, got {value!r}")
-        if not (self.log_range > 0 and math.isfinite(self.log_range)):
-            raise PointWeaveError(f"refine log_range must be a positive number, got {self.log_range!r}")
-        for name in ("prior_weight", "sfm_weight", "sfm_sigma", "color_sigma", "min_texture", "margin"):
-            value = getattr(self, name)
-            if not (value >= 0 and math.isfinite(value)):
-                raise PointWeaveError(f"refine {name} must be a finite number >= 0, got {value!r}")
-        if self.smooth_passes < 0:
-            raise PointWeaveError(f"refine smooth_passes must be >= 0, got {self.smooth_passes!r}")
-
-
-#: Named levels (``--refine``): ``off`` is today's render exactly.
-REFINE_LEVELS: dict[str, RefineConfig | None] = {
-    "off": None,
-    "fast": RefineConfig(hypotheses=9, rounds=2, patch=5, supports=3),
-    "full": RefineConfig(),
-}
+def support_count(options) -> int:
+    """How many support photos per context view a render with ``options`` (a RenderOptions or None) reads."""
+    cfg = refine_config(getattr(options, "refine", None))
+    return 0 if cfg is None else cfg.supports
 
 
 def refine_config(level: str | RefineConfig | None) -> RefineConfig | None:
@@ -376,40 +316,11 @@ def apply_correction(points: PointSet, correction: Tensor, stride: int = 4) -> P
                                coarse_depths=coarse)
 
 
-def support_indices(scene, context: list[int], exclude: list[int] | tuple[int, ...] = (), count: int = 4) -> list[int]:
-    """Scene views (not in ``context`` or ``exclude``) to refine ``context``'s depths against: for each context
-    view its ``count`` nearest photos by camera centre that look the same way (within 90°), in the order of
-    first use."""
-    import numpy as np
 
-    banned = set(context) | set(exclude)
-    w2c = torch.from_numpy(np.stack([view.w2c for view in scene.views])).double()
-    centers = camera_centers(w2c)
-    axes = c2w_from_w2c(w2c)[:, :3, 2]
-    chosen: list[int] = []
-    for c in context:
-        dist = (centers - centers[c]).norm(dim=-1)
-        ok = torch.tensor([i not in banned for i in range(len(scene.views))]) & ((axes * axes[c]).sum(-1) > 0)
-        order = [int(i) for i in torch.argsort(torch.where(ok, dist, torch.full_like(dist, float("inf"))))
-                 if bool(ok[i])][:count]
-        chosen += [i for i in order if i not in chosen]
-    return chosen
-
-
-def refine_from_scene(points: PointSet, scene, context: list[int], cfg: RefineConfig | str | None,
-                      size: tuple[int, int], exclude: list[int] | tuple[int, ...] = (), stride: int = 4,
-                      sparse_depth: Tensor | None = None) -> tuple[PointSet, RefineResult | None]:
-    """Refine ``points`` (encoded from ``scene``'s views ``context`` by ``prepare_views`` at ``size``) against the
-    scene's other photos (never those in ``exclude``, e.g. an evaluation's targets). Off: ``(points, None)``."""
-    cfg = refine_config(cfg)
-    if cfg is None:
-        return points, None
-    from .views import prepare_views
-
-    extra = support_indices(scene, context, exclude, cfg.supports)
-    support = None
-    if extra:
-        _, sup, _ = prepare_views(scene, context, extra, size=size, sparse_points=False)
-        support = (sup.images.to(points.device), sup.cameras.to(points.device))
+def refine_point_set(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg: RefineConfig | str | None,
+                     stride: int = 4, sparse_depth: Tensor | None = None) -> tuple[PointSet, RefineResult | None]:
+    """:func:`refine_depths` then :func:`apply_correction`; off: ``(points, None)``, the same object."""
     result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth)
+    if result is None:
+        return points, None
     return apply_correction(points, result.correction, stride), result
