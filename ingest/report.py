@@ -61,10 +61,28 @@ class IngestReport:
         return out
 
     def save(self, folder: str | os.PathLike) -> Path:
+        """Write ``ingest_report.json`` into the Scene folder ``folder``, with the Scene's capture gaps."""
+        self.note_capture_gaps(folder)
         target = Path(folder) / REPORT_FILE
         with atomic_file(target) as tmp:
             tmp.write_text(json.dumps(self.to_dict(), indent=1))
         return target
+
+    def note_capture_gaps(self, folder: str | os.PathLike) -> None:
+        """``details["capture_gaps"]``: how far apart the photos of the Scene in ``folder`` are
+        (:mod:`pointweave.capture_gaps`); nothing when ``folder`` holds no Scene or unreadable points."""
+        from pointweave.capture_gaps import capture_gaps
+        from pointweave.errors import SceneError
+        from pointweave.scene import SCENE_FILE, Scene
+
+        if not (Path(folder) / SCENE_FILE).is_file():
+            return  # several Scenes below it (RealEstate10K): each is its own capture
+        try:
+            gaps = capture_gaps(Scene.load(folder, check_images=False))
+        except SceneError:
+            return  # advice only: what reads the points for real reports the broken file
+        summary = {k: v for k, v in gaps.to_dict().items() if k not in ("nearest_deg", "nearest_index")}
+        self.details["capture_gaps"] = summary | {"exceeds": gaps.exceeds}
 
     def format_text(self) -> str:
         lines = [f"ingest {self.source} ({self.format})",
@@ -81,4 +99,7 @@ class IngestReport:
         for name, seconds in self.stage_seconds.items():
             lines.append(f"  time {name:<14}{seconds:8.2f} s")
         lines.append(f"  time total        {sum(self.stage_seconds.values()):8.2f} s")
+        gaps = self.details.get("capture_gaps") or {}
+        if gaps.get("exceeds"):
+            lines.append(f"  capture gaps       {gaps['line']}")
         return "\n".join(lines)

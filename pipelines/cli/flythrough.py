@@ -35,6 +35,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(slower, more accurate; see `pointweave adapt`)")
 
 
+def capture_note(args: argparse.Namespace, cfg):
+    """``cfg`` whose ``on_frame`` prints the capture-gap line of the fly-through's Scene
+    (:func:`pipelines.render.report.capture_gap_line`) once, at the first frame, right under the estimate; when
+    the input already is a Scene it is printed now instead, before the model loads. ``cfg`` as is with --quiet."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from pipelines.render.outputs import output_paths
+    from pipelines.render.report import capture_gap_line, say
+    from pointweave.scene import SCENE_FILE
+
+    if not cfg.progress:
+        return cfg
+    video = output_paths(args.output, cfg.output_format)["video"]
+    ingested = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")  # as run_flythrough
+    given = (Path(args.input) / SCENE_FILE).is_file()
+    pending = [Path(args.input) if given else ingested]  # the Scene not yet looked at
+    then = cfg.on_frame
+
+    def note() -> None:
+        line = capture_gap_line(pending.pop()) if pending else None
+        if line:
+            say(True, line)
+
+    def on_frame(done: int, total: int) -> None:
+        note()
+        if then is not None:
+            then(done, total)
+
+    if given:
+        note()
+    return replace(cfg, on_frame=on_frame)
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -43,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
     require_context_views(Path(args.input), args.context, "flythrough")  # before the model loads or SfM runs
     with cli_warnings("flythrough"):
-        summary = run_flythrough(args.input, args.output, config_from_args(args))
+        summary = run_flythrough(args.input, args.output, capture_note(args, config_from_args(args)))
     height, width = summary["video_size"]
     print_video_summary(args, summary, f"{summary['frames']} frames, {width}x{height}")
     return 0

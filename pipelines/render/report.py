@@ -12,13 +12,30 @@ import numpy as np
 
 from pointweave.atomic import atomic_file
 
-__all__ = ["finish_summary", "frame_step_summary", "new_stages", "print_summary", "say"]
+__all__ = ["capture_gap_line", "finish_summary", "frame_step_summary", "new_stages", "print_summary", "say"]
 
 
 def say(enabled: bool, message: str) -> None:
     """One progress line on stderr when ``enabled``."""
     if enabled:
         print(message, file=sys.stderr)
+
+
+def capture_gap_line(scene_folder: str | Path) -> str | None:
+    """``capture: ...``, the one line of :meth:`pointweave.capture_gaps.CaptureGaps.describe` for the Scene in
+    ``scene_folder`` when a gap between its photos is wider than the model renders well; None otherwise (also
+    when the folder holds no Scene yet, or its sparse points are unreadable)."""
+    from pointweave.capture_gaps import capture_gaps
+    from pointweave.errors import SceneError
+    from pointweave.scene import SCENE_FILE, Scene
+
+    if not (Path(scene_folder) / SCENE_FILE).is_file():
+        return None
+    try:
+        gaps = capture_gaps(Scene.load(scene_folder, check_images=False))
+    except SceneError:
+        return None  # advice only: the encode that reads the points reports the broken file
+    return f"capture: {gaps.describe()}" if gaps.exceeds else None
 
 
 def new_stages() -> dict[str, float]:
