@@ -29,6 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default=d.preset, help="model preset (default: %(default)s)")
     parser.add_argument("-o", "--out", default=d.out_dir, help="run folder: checkpoints, logs, validation PNGs")
     parser.add_argument("--steps", type=number_in(int, 1, 10**9), default=d.steps, help="total optimizer steps")
+    parser.add_argument("--max-minutes", type=number_in(float, 0, 10**6, low_open=True), default=d.max_minutes,
+                        metavar="MINUTES",
+                        help="also stop (checkpointed, exit 0) once the training loop has run this long, wall-clock; "
+                             "the learning-rate schedule still spans --steps (default: no time limit)")
     parser.add_argument("--batch-size", type=number_in(int, 1, 4096), default=d.batch_size,
                         help="global batch (split over ranks)")
     parser.add_argument("--size", type=size_type(), default=d.image_size, help="training image size WxH")
@@ -224,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
         depth_weight=args.depth_weight, point_depth_weight=args.point_depth_weight,
         gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
         checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
-        init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights)
+        init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights,
+        max_minutes=getattr(args, "max_minutes", None))
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     model_cfg = _with_validity_ramp(get_preset(cfg.preset), args, cfg)
