@@ -134,7 +134,10 @@ class RefineConfig:
         hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
         log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
         rounds: sweeps, each round the last result with a range of two hypothesis steps.
-        patch: NCC window side in pixels (odd).
+        cost: ``"patch"``: a fronto-parallel patch at each cell centre (the point itself) at the hypothesis depth;
+            ``"window"``: every pixel at the backbone's depth times the hypothesis' e^δ, NCC over windows, averaged
+            per cell.
+        patch: NCC window side in pixels (odd); patch_step: pixels between a patch's samples (``"patch"``).
         supports: photos compared per context view (the nearest by camera centre).
         best_of: supports averaged per hypothesis (the best ones: occlusion-robust).
         prior_weight: cost of δ = ``log_range`` under the prior (quadratic in δ).
@@ -145,12 +148,16 @@ class RefineConfig:
         min_texture: reference patch standard deviation (grey, [0, 1]) below which a cell has no
             photometric evidence.
         margin: aggregated cost a new depth must save over δ = 0 to be taken.
+        color_weight: (``"patch"``) weight of the difference of the patches' mean grey, in units of ``color_scale``
+            (capped at 1): the evidence on flat patches, where NCC has none. 0: NCC only.
     """
 
     hypotheses: int = 17
     log_range: float = 0.3
     rounds: int = 2
+    cost: Literal["patch", "window"] = "patch"
     patch: int = 7
+    patch_step: float = 1.0
     supports: int = 4
     best_of: int = 2
     prior_weight: float = 0.05
@@ -160,10 +167,16 @@ class RefineConfig:
     color_sigma: float = 0.15
     min_texture: float = 0.01
     margin: float = 0.02
+    color_weight: float = 0.0
+    color_scale: float = 0.1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.hypotheses, int) and self.hypotheses >= 3 and self.hypotheses % 2 == 1):
             raise PointWeaveError(f"refine hypotheses must be an odd integer >= 3, got {self.hypotheses!r}")
+        if self.cost not in ("patch", "window"):
+            raise PointWeaveError(f"refine cost must be 'patch' or 'window', got {self.cost!r}")
+        if not (self.patch_step > 0 and math.isfinite(self.patch_step)):
+            raise PointWeaveError(f"refine patch_step must be a positive number, got {self.patch_step!r}")
         if not (isinstance(self.patch, int) and self.patch >= 1 and self.patch % 2 == 1):
             raise PointWeaveError(f"refine patch must be an odd integer >= 1, got {self.patch!r}")
         for name in ("rounds", "supports", "best_of"):
@@ -172,10 +185,12 @@ class RefineConfig:
                 raise PointWeaveError(f"refine {name} must be an integer >= 1, got {value!r}")
         if not (self.log_range > 0 and math.isfinite(self.log_range)):
             raise PointWeaveError(f"refine log_range must be a positive number, got {self.log_range!r}")
-        for name in ("prior_weight", "sfm_weight", "sfm_sigma", "color_sigma", "min_texture", "margin"):
+        for name in ("prior_weight", "sfm_weight", "sfm_sigma", "color_sigma", "min_texture", "margin", "color_weight"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise PointWeaveError(f"refine {name} must be a finite number >= 0, got {value!r}")
+        if not (self.color_scale > 0 and math.isfinite(self.color_scale)):
+            raise PointWeaveError(f"refine color_scale must be a positive number, got {self.color_scale!r}")
         if self.smooth_passes < 0:
             raise PointWeaveError(f"refine smooth_passes must be >= 0, got {self.smooth_passes!r}")
 

@@ -285,7 +285,8 @@ def evaluate_run(args: argparse.Namespace) -> dict[str, Any]:
     if args.entries < 1:
         raise CurveError(f"--entries {args.entries}: must be >= 1")
     torch.set_num_threads(1)
-    model, info = load_model(args.preset, args.checkpoint, device=args.device)
+    model, info = load_model(args.preset, args.checkpoint, device=args.device, refine=args.refine,
+                             agreement=args.agreement)
     cfg = apply_eval_options(EvalConfig(size=tuple(args.size), options=info.options, methods=METHODS, grids=0),
                              args.eval_option)
     scenes = [(Path(raw).name, scene_for(Path(raw), REPO / "out" / ".pointweave_scenes")) for raw in args.scenes]
@@ -326,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default=None)
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--refine", default=None, help="depth refinement level (pointweave eval --refine)")
+    ap.add_argument("--agreement", default=None, help="agreement tolerance or off (pointweave eval --agreement)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     try:

@@ -255,3 +255,49 @@ def test_refined_and_filtered_sets_stay_finite_at_extreme_depth_errors():
         kept, _ = drop_contradicted(moved)
         assert np.isfinite(kept.positions.numpy()).all()
         assert bool((result.correction > 0).all())
+
+
+class _DictMemo:
+    def __init__(self):
+        self.depths = {}
+
+    def get(self, view):
+        return self.depths.get(view)
+
+    def put(self, view, depth):
+        self.depths[view] = depth.clone()
+
+
+def test_a_memo_refines_each_photo_once_and_hands_its_depth_on(monkeypatch):
+    import pointweave.model.refine as refine
+
+    cams = _cameras([-0.3, 0.0, 0.3])
+    points = _points(cams, [1.2, 1.2, 1.2])
+    memo = _DictMemo()
+    first = refine_depths(points, None, CFG, memo=memo)
+    assert set(memo.depths) == {0, 1, 2}
+    calls = []
+    original = refine._sweep_view
+    monkeypatch.setattr(refine, "_sweep_view", lambda *a, **k: calls.append(1) or original(*a, **k))
+    other = _points(cams, [0.9, 0.9, 0.9])  # another encode of the same photos, another backbone depth
+    second = refine_depths(other, None, CFG, memo=memo)
+    assert not calls  # nothing swept again
+    # the refined depth is the memo's, whatever the new encode's own depth was
+    refined_first = PLANE_Z * 1.2 * first.correction
+    refined_second = PLANE_Z * 0.9 * second.correction
+    assert torch.allclose(refined_first, refined_second, rtol=1e-5)
+    with pytest.raises(PointWeaveError):
+        batch = _points(cams, [1.0, 1.0, 1.0])
+        batch.depths = batch.depths.expand(2, -1, -1, -1)
+        refine_depths(batch, None, CFG, memo=memo)
+
+
+def test_the_fly_through_memo_keeps_world_units_across_normalizations():
+    from pipelines.render.depth_memo import PhotoDepthMemo
+
+    memo = PhotoDepthMemo()
+    a = memo.for_set([4, 7], scale=2.0)
+    a.put(1, torch.full((3, 3), 1.5))  # photo 7 at 1.5 normalized units = 3.0 world units
+    b = memo.for_set([7, 9], scale=0.5)
+    assert torch.allclose(b.get(0), torch.full((3, 3), 6.0))  # 3.0 world units in b's frame
+    assert b.get(1) is None

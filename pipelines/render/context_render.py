@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from pipelines.render.context_choice import ContextPlan, FrameContext, PointSetCache
+from pipelines.render.depth_memo import PhotoDepthMemo
 from pointweave.cameras import Cameras
 from pointweave.normalize import Similarity
 from pointweave.options import RenderOptions
@@ -70,6 +71,7 @@ class ContextRenderer:
         self.encode_s = 0.0
         self.model_timings: dict[str, float] = {}
         self._warned: set = set()
+        self.depth_memo = PhotoDepthMemo()  # --refine: each photo refined once, whichever set it is met in
         for key, value in (preset_points or {}).items():
             cache.put(key, value)
 
@@ -84,8 +86,9 @@ class ContextRenderer:
                 ctx, _, support, sim = prepare_with_support(
                     self.scene, self.plan.orders[key], support_count=support_count(self.options),
                     size=self.encode_size, sparse_points=getattr(self.model, "reads_sparse_depth", True))
+                memo = self.depth_memo.for_set(self.plan.orders[key], sim.scale)
                 points = self.model.encode(ctx.to(self.device), self.options,
-                                           None if support is None else support.to(self.device))
+                                           None if support is None else support.to(self.device), memo=memo)
             self.encode_s += time.perf_counter() - t0
             return points, sim
 

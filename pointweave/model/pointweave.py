@@ -34,7 +34,7 @@ from .backbone import DepthBackbone, depth_from_tau
 from .budget import apply_budget
 from .decoder import NAFDecoder
 from .points import PointHeads, PointSet, lift_points
-from .refine import refine_point_set
+from .refine import DepthMemo, refine_point_set
 from .retrieval import retrieval_views
 from .stages import (
     NUM_CUES,
@@ -132,14 +132,16 @@ class PointWeave(nn.Module):
         return counts
 
     # ------------------------------------------------------------------ §3.1
-    def encode(self, context: Views, options: RenderOptions | None = None, support: Views | None = None) -> PointSet:
+    def encode(self, context: Views, options: RenderOptions | None = None, support: Views | None = None,
+               memo: DepthMemo | None = None) -> PointSet:
         """Context views (normalized frame) -> :class:`PointSet`. Runs once per scene.
 
         ``context.images`` ``(B, V, 3, H, W)`` with V ≥ 2 and H, W multiples of the stride;
         ``context.cameras`` batch ``(B, V)``; ``context.near/far`` ``(B, V)``; ``context.sparse_depth``
         ``(B, V, H, W)`` or None (read only by a backbone with ``sparse_depth_input``). Then, as ``options`` say:
         ``refine`` corrects each view's depth against the other context views and ``support`` (more photos of the
-        scene, same frame, batch ``(B, S)``), ``agreement`` drops points another view contradicts, and
+        scene, same frame, batch ``(B, S)``; ``memo`` keeps refined photos across encodes, see
+        :func:`~pointweave.model.refine.refine_depths`), ``agreement`` drops points another view contradicts, and
         ``point_budget`` (None: the model's default) thins the points.
         """
         images = context.images
@@ -189,7 +191,7 @@ class PointWeave(nn.Module):
             sup = None
             if support is not None and support.images is not None:
                 sup = (support.images.to(images.device), support.cameras.to(images.device))
-            points, _ = refine_point_set(points, sup, options.refine, stride=s, sparse_depth=sparse)
+            points, _ = refine_point_set(points, sup, options.refine, stride=s, sparse_depth=sparse, memo=memo)
         if options is not None and options.agreement is not None:
             points, _ = drop_contradicted(points, options.agreement)
         # the adaptive point budget (issue #7): inference only unless the budget says in_training

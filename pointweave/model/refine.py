@@ -29,7 +29,9 @@ the point set unchanged.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import torch
 import torch.nn.functional as F
@@ -41,7 +43,7 @@ from ..options import REFINE_LEVELS, RefineConfig, RefineLevel
 from .points import PointSet
 
 __all__ = ["RefineConfig", "REFINE_LEVELS", "RefineLevel", "refine_config", "refine_depths", "RefineResult",
-           "apply_correction", "nearest_supports", "refine_point_set", "support_count"]
+           "apply_correction", "nearest_supports", "refine_point_set", "support_count", "DepthMemo"]
 
 def support_count(options) -> int:
     """How many support photos per context view a render with ``options`` (a RenderOptions or None) reads."""
@@ -149,6 +151,62 @@ def _photo_cost(ref_gray: Tensor, depth: Tensor, K_ref: Tensor, c2w_ref: Tensor,
     return torch.stack(costs), F.avg_pool2d(ref_std[None, None], stride)[0, 0]
 
 
+def _patch_cost(ref_gray: Tensor, depth_cell: Tensor, K_ref: Tensor, c2w_ref: Tensor, sup_gray: Tensor,
+                K_sup: Tensor, w2c_sup: Tensor, cfg: RefineConfig, stride: int) -> tuple[Tensor, Tensor]:
+    """``1 − NCC`` per grid cell and hypothesis of a fronto-parallel patch at the cell centre (the point itself).
+
+    ``depth_cell`` ``(D, h, w)`` hypotheses at the cell centres; the ``patch × patch`` pixels round each centre
+    (``cfg.patch_step`` apart) are put at the centre's depth and warped into each support.
+    Returns ``cost`` ``(S, D, h, w)`` (NaN where the support does not see the centre) and ``texture`` ``(h, w)``.
+    """
+    D, h, w = depth_cell.shape
+    device = depth_cell.device
+    r = cfg.patch // 2
+    steps = torch.arange(-r, r + 1, device=device, dtype=torch.float32) * cfg.patch_step
+    dv, du = torch.meshgrid(steps, steps, indexing="ij")
+    offsets = torch.stack([du, dv], dim=-1).reshape(-1, 2)  # (P, 2)
+    ys, xs = torch.meshgrid((torch.arange(h, device=device) + 0.5) * stride,
+                            (torch.arange(w, device=device) + 0.5) * stride, indexing="ij")
+    centres = torch.stack([xs, ys], -1).reshape(-1, 2).float()  # (N, 2)
+    pix = centres[:, None] + offsets[None]  # (N, P, 2)
+    H, W = ref_gray.shape[-2:]
+    grid = torch.stack([2 * pix[..., 0] / W - 1, 2 * pix[..., 1] / H - 1], -1)[None]
+    ref = F.grid_sample(ref_gray[None], grid, mode="bilinear", padding_mode="border", align_corners=False)[0, 0]
+    ref_c = ref - ref.mean(-1, keepdim=True)  # (N, P)
+    ref_std = ref_c.pow(2).mean(-1).sqrt()
+    rays_cam = torch.cat([pix, torch.ones_like(pix[..., :1])], -1) @ torch.linalg.inv(K_ref).T  # (N, P, 3)
+    depth = depth_cell.reshape(D, -1).T  # (N, D)
+    centre = (cfg.patch * cfg.patch) // 2
+    costs = []
+    for s in range(sup_gray.shape[0]):
+        rel = w2c_sup[s] @ c2w_ref
+        rot = rays_cam @ rel[:3, :3].T  # (N, P, 3)
+        cam = depth[:, :, None, None] * rot[:, None] + rel[:3, 3]  # (N, D, P, 3)
+        z = cam[..., 2]
+        zs = torch.where(z > 1e-6, z, torch.ones_like(z))
+        uvh = cam @ K_sup[s].T
+        u, v = uvh[..., 0] / zs, uvh[..., 1] / zs
+        g = torch.stack([2 * u / W - 1, 2 * v / H - 1], -1)
+        g = torch.nan_to_num(g, nan=-2.0, posinf=-2.0, neginf=-2.0).clamp(-2, 2)
+        warped = F.grid_sample(sup_gray[s][None], g.reshape(1, 1, -1, 2), mode="bilinear", padding_mode="border",
+                               align_corners=False).view(*z.shape)  # (N, D, P)
+        w_mean = warped.mean(-1, keepdim=True)
+        w_c = warped - w_mean
+        ncc = (w_c * ref_c[:, None]).mean(-1) / (w_c.pow(2).mean(-1).sqrt() * ref_std[:, None] + 1e-4)
+        uc, vc, zc = u[..., centre], v[..., centre], z[..., centre]
+        seen = (zc > 1e-6) & (uc >= 0) & (uc <= W) & (vc >= 0) & (vc <= H)
+        # NCC is blind on a flat patch; there the patch's mean grey (e.g. a dark backdrop seen in front of a
+        # bright object) is the only evidence
+        textured = (ref_std >= cfg.min_texture)[:, None]
+        cost = torch.where(textured, (1 - ncc).clamp(0, 2), torch.ones_like(ncc))  # 1: uncorrelated, no evidence
+        if cfg.color_weight > 0:
+            shift = (w_mean[..., 0] - ref.mean(-1)[:, None]).abs()
+            cost = cost + cfg.color_weight * (shift / cfg.color_scale).clamp(max=1.0)
+        cost = torch.where(seen, cost, torch.full_like(ncc, float("nan")))
+        costs.append(cost.T.reshape(D, h, w))
+    return torch.stack(costs), ref_std.view(h, w)
+
+
 def _best_of(costs: Tensor, k: int) -> Tensor:
     """``(S, ...)`` with NaNs -> ``(...)``: the mean of the ``k`` smallest finite costs (1 where none)."""
     filled = torch.nan_to_num(costs, nan=float("inf"))
@@ -186,13 +244,19 @@ def _sweep_view(ref_img: Tensor, ref_cam: Cameras, depth_full: Tensor, delta0: T
     D = cfg.hypotheses
     steps = torch.linspace(-span, span, D, device=delta0.device)
     delta = delta0[None] + steps[:, None, None]  # (D, h, w)
-    delta_full = F.interpolate(delta[:, None], size=(H, W), mode="nearest")[:, 0]
-    depth = depth_full[None] * torch.exp(delta_full)
     c2w = c2w_from_w2c(ref_cam.w2c.float())
-    costs, texture = _photo_cost(_gray(ref_img.float()), depth, ref_cam.K.float(), c2w, _gray(sup_img.float()),
-                                 sup_cam.K.float(), sup_cam.w2c.float(), cfg, stride)
+    if cfg.cost == "patch":
+        z_cell = F.avg_pool2d(depth_full.clamp_min(1e-12).log()[None, None], stride)[0].exp()  # (1, h, w)
+        costs, texture = _patch_cost(_gray(ref_img.float()), z_cell * torch.exp(delta), ref_cam.K.float(), c2w,
+                                     _gray(sup_img.float()), sup_cam.K.float(), sup_cam.w2c.float(), cfg, stride)
+    else:
+        delta_full = F.interpolate(delta[:, None], size=(H, W), mode="nearest")[:, 0]
+        costs, texture = _photo_cost(_gray(ref_img.float()), depth_full[None] * torch.exp(delta_full),
+                                     ref_cam.K.float(), c2w, _gray(sup_img.float()), sup_cam.K.float(),
+                                     sup_cam.w2c.float(), cfg, stride)
     photo = _best_of(costs, cfg.best_of)  # (D, h, w)
-    photo = torch.where((texture < cfg.min_texture)[None], torch.ones_like(photo), photo)
+    if cfg.cost == "window":
+        photo = torch.where((texture < cfg.min_texture)[None], torch.ones_like(photo), photo)
     total = photo + cfg.prior_weight * (delta / cfg.log_range) ** 2
     has_sfm = torch.isfinite(sfm_delta)[None]
     anchor = torch.clamp(((delta - torch.nan_to_num(sfm_delta)[None]) / max(cfg.sfm_sigma, 1e-6)) ** 2, max=4.0)
@@ -212,8 +276,18 @@ def _sweep_view(ref_img: Tensor, ref_cam: Cameras, depth_full: Tensor, delta0: T
     return torch.where(moved, new, delta0), moved
 
 
+class DepthMemo(Protocol):
+    """Refined cell depths kept across encodes (a fly-through refines each photo once): ``get(v)`` is context
+    view ``v``'s refined z-depth at the cell centres ``(h, w)`` in this encode's frame, or None; ``put`` keeps one."""
+
+    def get(self, view: int) -> Tensor | None: ...
+
+    def put(self, view: int, depth: Tensor) -> None: ...
+
+
 def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg: RefineConfig | str | None,
-                  stride: int = 4, sparse_depth: Tensor | None = None) -> RefineResult | None:
+                  stride: int = 4, sparse_depth: Tensor | None = None,
+                  memo: DepthMemo | None = None) -> RefineResult | None:
     """The per-cell depth correction of every context view of ``points`` (see the module docstring).
 
     Args:
@@ -224,6 +298,8 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
         cfg: a :class:`RefineConfig`, a level name, or None / ``"off"`` (returns None).
         stride: the point grid's stride.
         sparse_depth: ``(B, V, H, W)`` the SfM points' depth per context view (0 where none), or None.
+        memo: refined depths of photos met before (batch size 1 only): a view it holds is not swept again but
+            set to the depth it holds; a view swept now is put into it.
     Returns:
         :class:`RefineResult` with ``correction`` ``(B, V, H/stride, W/stride)``, or None when off.
     """
@@ -233,6 +309,8 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
     B, V, H, W = points.depths.shape
     if H % stride or W % stride:
         raise PointWeaveError(f"refine: depth size {H}x{W} is not a multiple of the stride {stride}")
+    if memo is not None and B != 1:
+        raise PointWeaveError(f"refine: a depth memo serves one scene at a time, got a batch of {B}")
     h, w = H // stride, W // stride
     images, cams = points.images, points.cameras
     if support is not None:
@@ -255,10 +333,14 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
     moved_cells, total_cells = 0, 0
     for b in range(B):
         for v in range(V):
+            z0 = z0_all[b, v]
+            known = memo.get(v) if memo is not None else None
+            if known is not None:
+                correction[b, v] = (known.to(z0) / z0).clamp(math.exp(-4), math.exp(4))
+                continue
             sel = nearest_supports(centers[b, v], axes[b, v], centers[b], axes[b], cfg.supports)
             if sel.numel() == 0:
                 continue
-            z0 = z0_all[b, v]
             depth_full = points.depths[b, v].float()
             sfm_delta = torch.full_like(z0, float("nan"))
             if sparse_depth is not None:
@@ -278,6 +360,8 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
                 moved |= moved_round
                 span = 2 * span / (cfg.hypotheses - 1)
             correction[b, v] = torch.exp(delta)
+            if memo is not None:
+                memo.put(v, z0 * correction[b, v])
             moved_cells += int(moved.sum())
             total_cells += moved.numel()
     return RefineResult(correction=correction, changed=moved_cells / max(1, total_cells))
@@ -318,9 +402,10 @@ def apply_correction(points: PointSet, correction: Tensor, stride: int = 4) -> P
 
 
 def refine_point_set(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg: RefineConfig | str | None,
-                     stride: int = 4, sparse_depth: Tensor | None = None) -> tuple[PointSet, RefineResult | None]:
+                     stride: int = 4, sparse_depth: Tensor | None = None,
+                     memo: DepthMemo | None = None) -> tuple[PointSet, RefineResult | None]:
     """:func:`refine_depths` then :func:`apply_correction`; off: ``(points, None)``, the same object."""
-    result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth)
+    result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth, memo=memo)
     if result is None:
         return points, None
     return apply_correction(points, result.correction, stride), result
