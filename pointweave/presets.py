@@ -29,6 +29,8 @@ __all__ = [
     "ModelConfig",
     "PRESETS",
     "POINT_BUDGETS",
+    "DEFAULT_REFINE",
+    "DEFAULT_AGREEMENT",
     "get_preset",
     "preset_budget",
     "default_options",
@@ -107,6 +109,12 @@ def get_preset(name: str) -> ModelConfig:
     if name not in PRESETS:
         raise PointWeaveError(f"unknown model preset {name!r}; valid presets: {', '.join(preset_names())}")
     return PRESETS[name]
+
+
+#: Per-scene geometry the commands encode with unless told otherwise (``--refine``, ``--agreement``;
+#: :func:`~pointweave.pretrained.load_model`). ``RenderOptions()`` itself stays the feed-forward model.
+DEFAULT_REFINE = "off"
+DEFAULT_AGREEMENT: float | None = None
 
 
 def preset_budget(name: str) -> PointBudget:

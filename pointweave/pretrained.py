@@ -87,8 +87,9 @@ def load_model(preset: str | None = None, checkpoint: str | os.PathLike | None =
             Goes into ``ModelInfo.options``.
         decoder_precision: inference option ``"float32"``/``"bfloat16"`` (``--decoder-precision``); None keeps
             the default. Goes into ``ModelInfo.options``.
-        refine, agreement: inference options (``--refine LEVEL``, ``--agreement TOL|off``); None keeps the
-            default. Go into ``ModelInfo.options``.
+        refine, agreement: inference options (``--refine LEVEL``, ``--agreement TOL|off``); None: the commands'
+            defaults (:data:`~pointweave.presets.DEFAULT_REFINE`, :data:`~pointweave.presets.DEFAULT_AGREEMENT`).
+            Go into ``ModelInfo.options``.
     Raises:
         CheckpointError / PointWeaveError: one line naming the file and the fix.
     """
@@ -147,10 +148,12 @@ def _with_overrides(options: RenderOptions, point_budget: str | None, k_min: int
                     decoder_precision: str | None = None, refine: str | None = None,
                     agreement: str | float | None = None) -> RenderOptions:
     """The render-time choices a command line may override; none is a property of the weights."""
-    if refine is not None:
-        options = dataclasses.replace(options, refine=refine)  # RenderOptions names the valid levels
-    if agreement is not None:
-        options = dataclasses.replace(options, agreement=parse_agreement(agreement))
+    from .presets import DEFAULT_AGREEMENT, DEFAULT_REFINE
+
+    refine = DEFAULT_REFINE if refine is None else refine
+    agreement = ("off" if DEFAULT_AGREEMENT is None else DEFAULT_AGREEMENT) if agreement is None else agreement
+    options = dataclasses.replace(options, refine=refine,  # RenderOptions names the valid levels
+                                  agreement=parse_agreement(agreement))
     if point_budget is not None:
         from .model.budget import parse_budget
 

@@ -5,6 +5,7 @@ contradicted, world scale)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -301,3 +302,67 @@ def test_the_fly_through_memo_keeps_world_units_across_normalizations():
     b = memo.for_set([7, 9], scale=0.5)
     assert torch.allclose(b.get(0), torch.full((3, 3), 6.0))  # 3.0 world units in b's frame
     assert b.get(1) is None
+
+
+# ------------------------------------------------------------------ the pipelines
+@pytest.fixture(scope="module")
+def procedural_scene(tmp_path_factory):
+    from synth.scenes import ProceduralConfig, write_scene
+
+    root = tmp_path_factory.mktemp("refine_scene")
+    write_scene(3, root / "scene", ProceduralConfig(size=(48, 48), regime_weights={"orbit": 1.0}, supersample=1),
+                num_views=6)
+    return root / "scene"
+
+
+def test_support_photos_never_include_a_target_or_a_context_view(procedural_scene):
+    from pointweave.scene import Scene
+    from pointweave.views import prepare_with_support, support_indices
+
+    scene = Scene.load(procedural_scene)
+    for count in (1, 2, 10):
+        chosen = support_indices(scene, [1, 3], exclude=[2], count=count)
+        assert not {1, 2, 3} & set(chosen) and len(chosen) == len(set(chosen))
+        assert len(chosen) <= min(2 * count, len(scene.views) - 3)
+    ctx, tgt, sup, _ = prepare_with_support(scene, [1, 3], [2], support_count=2, size=(32, 32))
+    assert tgt.cameras.K.shape[1] == 1 and sup.images.shape[1] == len(support_indices(scene, [1, 3], [2], 2))
+    assert prepare_with_support(scene, [1, 3], [2], support_count=0, size=(32, 32))[2] is None
+
+
+def test_a_refined_fly_through_refines_each_photo_once(procedural_scene, tmp_path, monkeypatch):
+    from pipelines.cli import main
+    from pipelines.render.depth_memo import SetDepthMemo
+
+    puts = []
+    original = SetDepthMemo.put
+    monkeypatch.setattr(SetDepthMemo, "put", lambda self, v, d: puts.append(self.order[v]) or original(self, v, d))
+    common = [str(procedural_scene), "--frames", "8", "--size", "32x32", "--untrained", "--quiet",
+              "--output-format", "images", "--context", "2"]
+    assert main(["flythrough", *common, "-o", str(tmp_path / "off"), "--refine", "off"]) == 0
+    assert not puts
+    assert main(["flythrough", *common, "-o", str(tmp_path / "on"), "--refine", "fast", "--agreement", "0.1"]) == 0
+    assert puts and len(puts) == len(set(puts))  # no photo refined twice
+    off = sorted((tmp_path / "off").glob("*.png"))
+    on = sorted((tmp_path / "on").glob("*.png"))
+    assert len(off) == len(on) == 8
+
+
+def test_eval_refine_records_its_setting(procedural_scene, tmp_path):
+    from pipelines.cli import main
+
+    out = tmp_path / "eval"
+    assert main(["eval", str(procedural_scene), "-o", str(out), "--size", "32x32", "--untrained", "--max-entries", "2",
+                 "--methods", "model", "--refine", "fast", "--agreement", "0.1", "--grids", "0"]) == 0
+    meta = json.loads((out / "summary.json").read_text())["meta"]
+    assert meta["refine"] == "fast" and meta["agreement"] == 0.1
+    assert np.isfinite(json.loads((out / "summary.json").read_text())["methods"]["model"]["psnr"])
+
+
+def test_bad_geometry_flags_fail_with_one_line(procedural_scene, tmp_path, capsys):
+    from pipelines.cli import main
+
+    for flags in (["--refine", "extreme"], ["--agreement", "lots"]):
+        with pytest.raises(SystemExit) as err:
+            main(["eval", str(procedural_scene), "-o", str(tmp_path / "x"), "--untrained", *flags])
+        assert err.value.code != 0
+    assert not (tmp_path / "x").exists()

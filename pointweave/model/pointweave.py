@@ -187,12 +187,13 @@ class PointWeave(nn.Module):
             far=far,
             coarse_depths=out.coarse_depth,
         )
-        if options is not None and options.refine != "off":
+        # per-scene geometry is an inference step: training sees the feed-forward points, as the paper's
+        if options is not None and options.refine != "off" and not self.training:
             sup = None
             if support is not None and support.images is not None:
                 sup = (support.images.to(images.device), support.cameras.to(images.device))
             points, _ = refine_point_set(points, sup, options.refine, stride=s, sparse_depth=sparse, memo=memo)
-        if options is not None and options.agreement is not None:
+        if options is not None and options.agreement is not None and not self.training:
             points, _ = drop_contradicted(points, options.agreement)
         # the adaptive point budget (issue #7): inference only unless the budget says in_training
         return apply_budget(points, self.budget_for(options), stride=s, training=self.training)

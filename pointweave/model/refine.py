@@ -405,7 +405,8 @@ def refine_point_set(points: PointSet, support: tuple[Tensor, Cameras] | None, c
                      stride: int = 4, sparse_depth: Tensor | None = None,
                      memo: DepthMemo | None = None) -> tuple[PointSet, RefineResult | None]:
     """:func:`refine_depths` then :func:`apply_correction`; off: ``(points, None)``, the same object."""
-    result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth, memo=memo)
+    with torch.no_grad():  # the correction is a constant of the render; gradients still reach the features
+        result = refine_depths(points, support, cfg, stride=stride, sparse_depth=sparse_depth, memo=memo)
     if result is None:
         return points, None
     return apply_correction(points, result.correction, stride), result
