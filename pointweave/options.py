@@ -160,7 +160,7 @@ class RefineConfig:
     patch_step: float = 1.0
     supports: int = 4
     best_of: int = 2
-    prior_weight: float = 0.05
+    prior_weight: float = 0.2
     sfm_weight: float = 0.2
     sfm_sigma: float = 0.05
     smooth_passes: int = 2
@@ -198,7 +198,7 @@ class RefineConfig:
 #: Named levels (``--refine``): ``off`` is today's render exactly.
 REFINE_LEVELS: dict[str, RefineConfig | None] = {
     "off": None,
-    "fast": RefineConfig(hypotheses=9, rounds=2, patch=5, supports=3),
+    "fast": RefineConfig(hypotheses=13, patch=5, patch_step=1.5, supports=3),
     "full": RefineConfig(),
 }
 
