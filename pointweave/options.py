@@ -133,7 +133,7 @@ class RefineConfig:
     Attributes:
         hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
         log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
-        rounds: sweeps, each round the last result with a range of two hypothesis steps.
+        rounds: sweeps, each round the last result with a range of two hypothesis steps and half the hypotheses.
         cost: ``"patch"``: a fronto-parallel patch at each cell centre (the point itself) at the hypothesis depth;
             ``"window"``: every pixel at the backbone's depth times the hypothesis' e^δ, NCC over windows, averaged
             per cell.

@@ -197,13 +197,15 @@ def support_indices(scene: Scene, context: list[int], exclude: list[int] | tuple
 
 def prepare_with_support(scene: Scene, context: list[int], targets: list[int] | None = None,
                          support_count: int = 0, size: tuple[int, int] | None = None,
+                         exclude: list[int] | tuple[int, ...] = (),
                          **kwargs) -> tuple[Views, Views | None, Views | None, Similarity]:
     """:func:`prepare_views` plus the Scene's support photos for depth refinement (:func:`support_indices`, never
-    a target), in the context's normalized frame: ``(context, targets or None, support or None, similarity)``."""
+    a target nor a view in ``exclude``), in the context's normalized frame: ``(context, targets or None, support
+    or None, similarity)``."""
     targets = list(targets or [])
     if support_count > 0 and not kwargs.get("load_target_images", True):
         raise ValueError("support photos need their images: load_target_images must stay True")
-    extra = support_indices(scene, context, targets, support_count) if support_count > 0 else []
+    extra = support_indices(scene, context, [*targets, *exclude], support_count) if support_count > 0 else []
     ctx, tgt, sim = prepare_views(scene, context, targets + extra, size=size, **kwargs)
     if tgt is None:
         return ctx, None, None, sim

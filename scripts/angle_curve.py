@@ -61,7 +61,8 @@ def scene_angles(scene) -> np.ndarray:
 
 
 def middle_triplets(scene, gap: int, count: int, angles: np.ndarray | None = None) -> dict[str, dict[str, list[int]]]:
-    """Up to ``count`` entries ``{"context": [i, i + gap], "target": [i + gap // 2]}`` (capture order, an
+    """Up to ``count`` entries ``{"context": [i, i + gap], "target": [i + gap // 2], "exclude": [...]}`` (``exclude``:
+    the views off the capture's every (gap / 2)-th photo, never support photos; capture order, an
     even ``gap >= 2``), spread evenly over those whose target sits between its context views: each side
     at least ``BALANCE`` of the context angle, the two sides at most ``DETOUR`` times it, and no
     capture-order step inside the entry wider than ``JUMP`` times the Scene's median step. ``angles``:
@@ -85,7 +86,10 @@ def middle_triplets(scene, gap: int, count: int, angles: np.ndarray | None = Non
         raise CurveError(f"{scene.path}: no {gap + 1} views in capture order have their middle view between the "
                          f"outer two without a jump; drop {gap} from --gaps")
     picks = sorted({ok[round(k)] for k in np.linspace(0, len(ok) - 1, min(count, len(ok)))})
-    return {f"{i:04d}": {"context": [i, i + gap], "target": [i + gap // 2]} for i in picks}
+    # a capture this sparse: only every (gap / 2)-th photo may serve as a refinement's support photo
+    step = gap // 2
+    return {f"{i:04d}": {"context": [i, i + gap], "target": [i + gap // 2],
+                         "exclude": [j for j in range(n) if (j - i) % step]} for i in picks}
 
 
 def triplet_angles(scene, index: dict[str, dict[str, list[int]]], angles: np.ndarray | None = None

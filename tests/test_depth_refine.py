@@ -5,6 +5,7 @@ contradicted, world scale)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -89,7 +90,7 @@ def _interior(correction: torch.Tensor) -> torch.Tensor:
     return correction[..., 3:-3, 3:-3]
 
 
-CFG = RefineConfig(hypotheses=17, log_range=0.3, rounds=2, patch=7, supports=2, best_of=1)
+CFG = RefineConfig(hypotheses=17, log_range=0.3, rounds=2, patch=7, supports=2, best_of=1, prior_weight=0.05)
 
 
 def test_a_wrong_depth_is_pulled_to_the_depth_the_photos_agree_on():
@@ -100,6 +101,15 @@ def test_a_wrong_depth_is_pulled_to_the_depth_the_photos_agree_on():
     err_after = (_interior(result.correction).log() + err_before).abs()
     assert float(err_after.median()) < 0.15 * err_before
     assert result.changed > 0.5
+
+
+def test_a_stronger_prior_stays_nearer_the_backbone_depth():
+    cams = _cameras([-0.3, 0.0, 0.3])
+    points = _points(cams, [1.2, 1.2, 1.2])
+    moves = [float(_interior(refine_depths(points, None, dataclasses.replace(CFG, prior_weight=w)).correction)
+                   .log().abs().median()) for w in (0.0, 0.05, 0.5, 5.0)]
+    assert all(a >= b - 1e-4 for a, b in zip(moves, moves[1:], strict=False))
+    assert moves[0] > 0.1 and moves[-1] < 0.05
 
 
 def test_a_right_depth_stays():

@@ -142,6 +142,7 @@ def evaluate_scene(model: nn.Module, scene: Scene, index: dict[str, dict[str, li
         context, targets = entry["context"], entry["target"]
         ctx, tgt, support, _ = prepare_with_support(
             scene, context, targets, support_count=support_count(cfg.options), size=cfg.size,
+            exclude=entry.get("exclude", ()),
             normalize=cfg.normalize, sparse_points=cfg.sparse_points and getattr(model, "reads_sparse_depth", True))
         ctx, tgt = ctx.to(device), tgt.to(device)
         gt = tgt.images[0]  # (T, 3, H, W)

@@ -236,12 +236,12 @@ def _edge_aware_smooth(cost: Tensor, colors: Tensor, passes: int, sigma: float) 
 
 def _sweep_view(ref_img: Tensor, ref_cam: Cameras, depth_full: Tensor, delta0: Tensor, sfm_delta: Tensor,
                 sup_img: Tensor, sup_cam: Cameras, stride: int, cfg: RefineConfig,
-                span: float) -> tuple[Tensor, Tensor]:
+                span: float, count: int) -> tuple[Tensor, Tensor]:
     """One round for one context view: ``depth_full`` ``(H, W)`` predicted depth, ``delta0`` ``(h, w)`` the round's
     centre, ``sfm_delta`` ``(h, w)`` (NaN where no SfM point). Returns δ ``(h, w)`` and moved ``(h, w)``."""
     h, w = delta0.shape
     H, W = depth_full.shape
-    D = cfg.hypotheses
+    D = count  # odd: the middle one is the round's centre
     steps = torch.linspace(-span, span, D, device=delta0.device)
     delta = delta0[None] + steps[:, None, None]  # (D, h, w)
     c2w = c2w_from_w2c(ref_cam.w2c.float())
@@ -354,11 +354,14 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
             delta = torch.zeros_like(z0)
             span = cfg.log_range
             moved = torch.zeros_like(z0, dtype=torch.bool)
+            count = cfg.hypotheses
             for _ in range(cfg.rounds):
                 delta, moved_round = _sweep_view(images[b, v], ref_cam, depth_full, delta, sfm_delta,
-                                                 pool_images[b, sel], sup_cam, stride, cfg, span)
+                                                 pool_images[b, sel], sup_cam, stride, cfg, span, count)
                 moved |= moved_round
-                span = 2 * span / (cfg.hypotheses - 1)
+                span = 2 * span / (count - 1)
+                # a later round only splits the winner's two neighbouring steps: half the hypotheses do
+                count = max(5, (count + 1) // 2 | 1)
             correction[b, v] = torch.exp(delta)
             if memo is not None:
                 memo.put(v, z0 * correction[b, v])
