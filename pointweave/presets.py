@@ -113,8 +113,8 @@ def get_preset(name: str) -> ModelConfig:
 
 #: Per-scene geometry the commands encode with unless told otherwise (``--refine``, ``--agreement``;
 #: :func:`~pointweave.pretrained.load_model`). ``RenderOptions()`` itself stays the feed-forward model.
-DEFAULT_REFINE = "off"
-DEFAULT_AGREEMENT: float | None = None
+DEFAULT_REFINE = "full"
+DEFAULT_AGREEMENT: float | None = 0.1
 
 
 def preset_budget(name: str) -> PointBudget:

@@ -21,15 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 VARIANTS = ("nearest2", "bracket2", "nearest3", "nearest4")
 
@@ -64,11 +61,13 @@ def angle_to_nearest(scene, target: int, context: list[int]) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pipelines.sizes import size_type
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+", help="Scene folders or dataset folders")
     ap.add_argument("-o", "--out", default="out/context_count")
     ap.add_argument("--entries", type=int, default=8)
-    ap.add_argument("--size", default="256x256")
+    ap.add_argument("--size", type=size_type(), default=(256, 256), metavar="WxH")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--refine", default=None)
     ap.add_argument("--agreement", default=None)
@@ -79,9 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     from pointweave.pretrained import load_model
 
     torch.set_num_threads(1)
-    W, H = (int(x) for x in args.size.split("x"))
+
     model, info = load_model(refine=args.refine, agreement=args.agreement)
-    cfg = EvalConfig(size=(H, W), options=info.options, methods=("model",), grids=0)
+    cfg = EvalConfig(size=tuple(args.size), options=info.options, methods=("model",), grids=0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {"refine": args.refine, "agreement": args.agreement, "scenes": {}}

@@ -299,7 +299,8 @@ def test_export_ply_command(scene_dir, tmp_path):
     from pointweave.ply import load_ply
 
     rc = main(["export-ply", str(scene_dir), "-o", str(tmp_path / "p.ply"), "--untrained", "--context", "3",
-               "--encode-size", "32x24", "--frame", "normalized", "--quiet", "--point-budget", "stride4"])
+               "--encode-size", "32x24", "--frame", "normalized", "--quiet", "--point-budget", "stride4",
+               "--agreement", "off"])  # every lifted point, for the count below
     assert rc == 0
     points, info = load_ply(tmp_path / "p.ply")
     assert points.num_points == 3 * (24 // 4) * (32 // 4) and points.images.shape == (1, 3, 3, 24, 32)
@@ -312,7 +313,9 @@ def test_export_ply_point_budget_flag(scene_dir, tmp_path, capsys):
     from pointweave.model.budget import apply_budget, budget_setting
     from pointweave.ply import load_ply
 
-    common = [str(scene_dir), "--untrained", "--context", "3", "--encode-size", "32x24", "--quiet"]
+    # the budget alone: no refinement moving points, no agreement filter dropping them
+    common = [str(scene_dir), "--untrained", "--context", "3", "--encode-size", "32x24", "--quiet",
+              "--refine", "off", "--agreement", "off"]
     full = 3 * (24 // 4) * (32 // 4)
     assert main(["export-ply", *common, "-o", str(tmp_path / "s8.ply"), "--point-budget", "stride8"]) == 0
     assert load_ply(tmp_path / "s8.ply")[0].num_points == full // 4

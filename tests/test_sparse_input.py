@@ -293,13 +293,13 @@ def test_evaluation_rasterizes_points_only_for_a_model_that_reads_them(tmp_path,
     _scene_with_points(tmp_path)
     scene = Scene.load(tmp_path)
     asked = []
-    real = evaluate_module.prepare_views
+    real = evaluate_module.prepare_with_support
 
     def spy(*args, **kwargs):
         asked.append(kwargs.get("sparse_points"))
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(evaluate_module, "prepare_views", spy)
+    monkeypatch.setattr(evaluate_module, "prepare_with_support", spy)
     index = {"0000": {"context": [0, 1], "target": [1]}}  # the Scene has two views
     cfg = EvalConfig(size=(64, 64), methods=("model",))
     for preset, reads in (("cpu", False), ("cpu-sparse", True)):
