@@ -60,8 +60,8 @@ def per_photo_cost(scene_path: str, level: str, agreement: str | None, repeats: 
 
     torch.set_num_threads(1)
     scene = scene_for(Path(scene_path), REPO / "out" / ".pointweave_scenes")
-    model, base = load_model()
-    _, info = load_model(refine=level, agreement=agreement)
+    model, base = load_model(refine="off", agreement="off")
+    _, info = load_model(refine=level, agreement=agreement or "off")
     ctx, _, support, _ = prepare_with_support(scene, [0, 1], support_count=max(1, support_count(info.options)),
                                               size=(256, 256))
 
