@@ -41,8 +41,15 @@ def context_for(scene, target: int, variant: str) -> list[int]:
     """The context views of ``variant`` for ``target`` (never ``target``); nearest first."""
     centers, right, axes = camera_frames(scene)
     dist = np.linalg.norm(centers - centers[target], axis=1)
+    tiny = 1e-3 * float(np.ptp(centers, axis=0).max())
     facing = (axes @ axes[target]) > 0
-    order = [int(i) for i in np.argsort(dist, kind="stable") if i != target and facing[i]]
+    order: list[int] = []
+    for i in np.argsort(dist, kind="stable"):
+        # a photo from the target's own spot, or from a chosen one's (a ring's repeated station), is no new view
+        if i == target or not facing[i] or dist[i] < tiny:
+            continue
+        if all(np.linalg.norm(centers[i] - centers[j]) >= tiny for j in order):
+            order.append(int(i))
     if variant.startswith("nearest"):
         return order[: int(variant[-1])]
     side = (centers[order] - centers[target]) @ right[target]
