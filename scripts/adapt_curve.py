@@ -37,9 +37,10 @@ from pipelines.evaluation.plots import line_plot
 from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig, adapt
 from pointweave.atomic import atomic_file
 from pointweave.images import save_image
+from pointweave.model.refine import support_count
 from pointweave.pretrained import load_model
 from pointweave.scene import Scene
-from pointweave.views import prepare_views
+from pointweave.views import prepare_with_support
 
 DEFAULT_SETS = ["../shared/data/middlebury_templeRing", "../shared/data/fox"]
 
@@ -56,15 +57,20 @@ def held_out_triplets(n_views: int, count: int) -> list[tuple[int, int, int]]:
 
 
 @torch.no_grad()
-def score(model, scene: Scene, triplets, size, grid_path: Path | None) -> dict:
-    """Mean PSNR/SSIM over the held-out triplets, for the model and the baselines (splat uses the model's depth)."""
+def score(model, scene: Scene, triplets, size, grid_path: Path | None, options=None) -> dict:
+    """Mean PSNR/SSIM over the held-out triplets, for the model and the baselines (splat uses the model's depth).
+
+    ``options`` (a RenderOptions, None: the feed-forward model) may refine the context depths against the
+    Scene's other photos; no held-out target is ever one of them."""
     model.eval()
     per: dict[str, dict[str, list[float]]] = {}
+    held_out = [t for _, t, _ in triplets]
     for n, (a, t, b) in enumerate(triplets):
-        ctx, tgt, _ = prepare_views(scene, [a, b], [t], size=size)
+        ctx, tgt, support, _ = prepare_with_support(scene, [a, b], [t], support_count=support_count(options),
+                                                    size=size, exclude=held_out)
         gt = tgt.images[0]
-        points = model.encode(ctx)
-        renders = {"model": model.render(points, tgt.cameras).image[0].clamp(0, 1),
+        points = model.encode(ctx, options, support)
+        renders = {"model": model.render(points, tgt.cameras, options).image[0].clamp(0, 1),
                    "nearest": nearest_view(ctx.cameras, ctx.images, tgt.cameras)[0][0],
                    "splat": forward_splat(ctx.cameras, ctx.images, points.depths, tgt.cameras)[0][0]}
         for method, image in renders.items():
@@ -85,7 +91,8 @@ def run_curve(path: Path, params: str, args, out: Path) -> list[dict]:
     triplets = held_out_triplets(len(scene), args.targets)
     holdout = sorted({t for _, t, _ in triplets})
     size = (args.size, args.size)
-    model, info = load_model(checkpoint=args.checkpoint)
+    model, info = load_model(checkpoint=args.checkpoint, refine=args.refine, agreement=args.agreement)
+    options = info.options if args.refine != "off" or args.agreement != "off" else None
     checkpoints = sorted(args.checkpoints)
     rows: list[dict] = []
     calls = [0]  # adapt() calls back once before every step, so steps done = calls - 1
@@ -95,7 +102,7 @@ def run_curve(path: Path, params: str, args, out: Path) -> list[dict]:
         while checkpoints and (spent >= checkpoints[0] or force):
             mark = checkpoints.pop(0)
             grid = out / "grids" / f"{path.name}_{params}_{mark:g}s.png"
-            result = score(m, scene, triplets, size, grid_path=grid)
+            result = score(m, scene, triplets, size, grid_path=grid, options=options)
             rows.append({"set": path.name, "params": params, "seconds": mark, "spent": spent,
                          "steps": max(0, calls[0] - 1),
                          "model_psnr": result["model"]["psnr"], "model_ssim": result["model"]["ssim"],
@@ -126,6 +133,8 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=AdaptConfig().lr)
     parser.add_argument("--checkpoint", default=None, help="base weights (default: the shipped ones)")
     parser.add_argument("-o", "--out", default="out/adapt_curve")
+    parser.add_argument("--refine", default="off", help="score with this depth refinement (pointweave eval --refine)")
+    parser.add_argument("--agreement", default="off", help="score with this agreement tolerance, or off")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
