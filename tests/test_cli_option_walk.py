@@ -15,9 +15,10 @@ from pipelines.cli import build_parser, main
 # positional arguments and required options, so that only the option under test can fail
 REQUIRED = {"ingest": ["src", "-o", "out"], "info": ["x"], "flythrough": ["in", "-o", "x.mp4"],
             "render": ["--points", "p.ply", "-o", "x.mp4"], "export-ply": ["in", "-o", "p.ply"],
+            "export-splat": ["in", "-o", "s.ply"], "export-dataset": ["in", "-o", "out"],
             "view": ["in"], "eval": ["in", "-o", "out"], "adapt": ["scene", "-o", "a.pt"], "train": [], "bench": []}
 # options whose values are not numbers to range-check (text with its own parser, choices)
-NOT_NUMERIC = {"--intrinsics", "--point-budget", "--holdout"}
+NOT_NUMERIC = {"--intrinsics", "--point-budget", "--holdout", "--agreement"}
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:

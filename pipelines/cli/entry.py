@@ -19,7 +19,8 @@ from pointweave.atomic import committed_count, committed_since
 from pointweave.errors import PointWeaveError
 
 # Order is the order `pointweave --help` lists them in.
-COMMANDS = ("info", "ingest", "flythrough", "view", "export-ply", "render", "train", "eval", "adapt", "bench")
+COMMANDS = ("info", "ingest", "flythrough", "view", "export-ply", "export-splat", "export-dataset", "render", "train",
+            "eval", "adapt", "bench")
 # commands whose whole result is the one folder or file ``args.output``: done once it is renamed into place
 ONE_OUTPUT_COMMANDS = ("ingest",)
 
