@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipelines.render.config import FlythroughConfig
 from pipelines.render.flythrough import run_flythrough
@@ -415,6 +417,138 @@ def test_support_overlay_tint():
         ["a", "b"])
 
 
+# ---------------------------------------------------------------------------------------------- opening view
+
+def _viser_pose(position, look_at, up) -> tuple[np.ndarray, np.ndarray]:
+    """viser's own ``(wxyz, position)`` for a look-at camera (its CameraHandle's conversion, run here)."""
+    from viser._viser import CameraHandle
+
+    handle = CameraHandle(None)
+    st = handle._state
+    st.position, st.look_at, st.up_direction = (np.asarray(v, dtype=np.float64).copy() for v in (position, look_at, up))
+    handle._update_wxyz()
+    return st.wxyz.copy(), st.position.copy()
+
+
+def _rolled_ring(n: int, roll_deg: float, seed: int) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    w2c = ring_w2c(n)
+    for M in w2c:  # each photo rolled about its own axis, and a little tilted: not a look-at camera
+        R = Rotation.from_euler("zxy", [rng.uniform(-roll_deg, roll_deg), *rng.uniform(-5, 5, 2)],
+                                degrees=True).as_matrix()
+        M[:3, :3] = R @ M[:3, :3]
+        M[:3, 3] = R @ M[:3, 3]
+    return w2c
+
+
+@pytest.mark.parametrize("n,roll", [(5, 0.0), (25, 20.0), (3, 170.0)])
+def test_opening_camera_is_a_capture_camera_through_viser(n, roll):
+    """The opening camera is a photo: position, viewing direction (and roll) of that capture camera after the
+    viewer's conversion to viser's look-at camera, viser's own look-at → wxyz, and the way back."""
+    from pipelines.render.support import capture_geometry
+    from pipelines.viewer.app import start_camera, start_view, w2c_from_camera
+    from pipelines.viewer.overlay import read_support
+
+    w2c = _rolled_ring(n, roll, seed=n)
+    fov = np.linspace(0.6, 0.9, n)
+    start = start_camera(w2c, fov, look_distance=2.7)
+    i = start.index
+    assert i == start_view(w2c) and start.fov == pytest.approx(fov[i])
+    centres = np.stack([-M[:3, :3].T @ M[:3, 3] for M in w2c])
+    assert np.linalg.norm(centres[i] - centres.mean(0)) == pytest.approx(
+        np.linalg.norm(centres - centres.mean(0), axis=1).min())
+    wxyz, position = _viser_pose(start.position, start.look_at, start.up)
+    back = w2c_from_camera(wxyz, position)
+    np.testing.assert_allclose(-back[:3, :3].T @ back[:3, 3], centres[i], atol=1e-5)
+    np.testing.assert_allclose(back[2, :3], w2c[i][2, :3], atol=1e-5)  # viewing direction
+    np.testing.assert_allclose(back[:3, :3], w2c[i][:3, :3], atol=1e-5)  # and the photo's roll
+    np.testing.assert_allclose(back, w2c[i], atol=1e-5)
+    assert min(np.abs(wxyz - start.wxyz).max(), np.abs(wxyz + start.wxyz).max()) < 1e-6
+    reading = read_support(back, capture_geometry(torch.from_numpy(w2c)))
+    assert reading.supported and reading.nearest == i and "inside the photos' support" in reading.text()
+
+
+@pytest.mark.parametrize("aspect", [1 / 8, 8.0, 16 / 9, 1.0, 0.5])
+@pytest.mark.parametrize("window", ["tiny", "normal", "huge"])
+def test_preview_has_the_browser_aspect_and_few_pixels(aspect, window):
+    from pipelines.viewer.live import MIN_SIDE, preview_size
+
+    short = {"tiny": 12, "normal": 700, "huge": 8000}[window]
+    win_w, win_h = (short * aspect, short) if aspect >= 1 else (short, short / aspect)
+    window_px = int(round(win_w)) * int(round(win_h))
+    H, W = preview_size(aspect, 80, window_px)
+    assert H >= MIN_SIDE and W >= MIN_SIDE
+    if window == "tiny":  # no more pixels than a window of a few dozen has (but the minimum side)
+        assert H * W <= max(window_px, MIN_SIDE * MIN_SIDE) * 1.3 or min(H, W) == MIN_SIDE
+        return
+    assert 0.9 * 4800 <= H * W <= 1.1 * 4800  # 80 px wide at 4:3, whatever the window's size and shape
+    assert W / H == pytest.approx(aspect, rel=0.05)
+    assert preview_size(aspect, 80) == (H, W)  # the window's size does not matter, only its shape
+
+
+def test_preview_size_falls_back_and_is_used_by_the_live_renderer(source):
+    from pipelines.viewer.live import preview_size
+
+    assert preview_size(float("nan"), 80) == preview_size(1.0, 80) == preview_size(-2.0, 80) == (69, 69)
+    live = LiveRenderer(source.model, source.scene, source.similarity, source.encode_size, source.capture_w2c,
+                        source.names, source.depth, source.cache, preset_points=source.preset_points)
+    size = preview_size(3.0, 16)
+    out = live.render(source.capture_w2c[0].numpy(), float(source.capture_fov[0]), 3.0, 16, size=size)
+    assert out.image.shape[:2] == size and out.width == 16
+
+
+def _random_points(seed: int, views: int, per_side: int, depth_scale: float):
+    from scipy.spatial.transform import Rotation
+
+    from pointweave.cameras import Cameras
+    from pointweave.model.points import PointSet, lift_points
+
+    g = torch.Generator().manual_seed(seed)
+    side = 4 * per_side
+    K = torch.tensor([[side * 1.1, 0, side / 2], [0, side * 1.2, side / 2], [0, 0, 1]]).expand(1, views, 3, 3).clone()
+    w2c = torch.eye(4).expand(1, views, 4, 4).clone()
+    rots = Rotation.random(views, random_state=seed).as_matrix()
+    w2c[0, :, :3, :3] = torch.from_numpy(rots).float()
+    w2c[0, :, :3, 3] = torch.randn(views, 3, generator=g)
+    cams = Cameras(K, w2c, side, side)
+    depth = depth_scale * (0.5 + torch.rand(1, views, per_side, per_side, generator=g))
+    pos, dirs, view = lift_points(depth, cams, 4)
+    M = pos.shape[1]
+    return PointSet(positions=pos, base=torch.zeros(1, M, 4), mats=torch.zeros(1, M, 4, 2), dirs=dirs,
+                    colors=torch.rand(1, M, 3, generator=g), confidence=torch.rand(1, M, generator=g),
+                    source_view=view, images=torch.rand(1, views, 3, side, side, generator=g), cameras=cams,
+                    depths=torch.ones(1, views, side, side), near=torch.full((1, views), 0.1),
+                    far=torch.full((1, views), 10.0))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), views=st.integers(1, 4), per_side=st.integers(1, 6),
+       depth_scale=st.sampled_from([1e-3, 1.0, 50.0]), budget=st.sampled_from([None, 5, 1000]))
+def test_splat_layer_arrays_are_finite_and_psd(seed, views, per_side, depth_scale, budget):
+    from pipelines.viewer.source import splat_arrays
+    from pointweave.splat_export import splats_from_points
+
+    points = _random_points(seed, views, per_side, depth_scale)
+    centers, cov, rgbs, opacities = splat_arrays(points, budget, stride=4)
+    n = len(centers)
+    assert n == min(points.num_points, budget or points.num_points) > 0
+    assert centers.shape == (n, 3) and cov.shape == (n, 3, 3) and rgbs.shape == (n, 3) and opacities.shape == (n, 1)
+    for a in (centers, cov, rgbs, opacities):
+        assert a.dtype == np.float32 and np.isfinite(a).all()
+    assert ((rgbs >= 0) & (rgbs <= 1)).all() and ((opacities > 0) & (opacities < 1)).all()
+    np.testing.assert_array_equal(cov, np.swapaxes(cov, 1, 2))  # symmetric
+    c64 = cov.astype(np.float64)
+    evals = np.linalg.eigvalsh(c64)
+    assert (evals >= -1e-6 * np.abs(evals).max(-1, keepdims=True)).all()  # positive semi-definite
+    # the exporter's Gaussians, in the viewer's (normalized) frame: the centres are the points themselves
+    ref = splats_from_points(points)
+    if budget is None or budget >= points.num_points:
+        np.testing.assert_allclose(centers, points.positions[0].numpy(), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(c64, ref.covariances(), rtol=1e-4, atol=1e-12 * depth_scale**2)
+
+
 # ---------------------------------------------------------------------------------------------- server
 
 def test_server_is_local_by_default(monkeypatch):
@@ -570,7 +704,7 @@ def _wait(predicate, timeout: float, what: str):
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian: apt-get install -y chromium; "
                     "scripts/ensure_sysdeps.sh installs it for `make test`)")
 def test_viewer_in_headless_chromium(source, tmp_path):
-    from pipelines.viewer.app import ViewerApp, ViewerOptions
+    from pipelines.viewer.app import ViewerApp, ViewerOptions, w2c_from_camera
 
     app = ViewerApp(source, ViewerOptions(port=_free_port(), output_dir=tmp_path / "out", preview_width=32,
                                           full_width=48, settle_s=0.05, quiet=True))
@@ -590,10 +724,33 @@ def test_viewer_in_headless_chromium(source, tmp_path):
         _wait(lambda: len(app.loops) > 0, 20, "a client")
         cid = next(iter(app.loops))
         _wait(lambda: "full" in app.last.get(cid, {}), 20, "a refined live render")
+        client = app.server.get_clients()[cid]
+        # it opens at a photo, inside the support, and says so on the first screenshot
+        start = app.start
+        back = w2c_from_camera(client.camera.wxyz, client.camera.position)
+        want = poses = source.capture_w2c.numpy()
+        np.testing.assert_allclose(client.camera.position, -want[start.index][:3, :3].T @ want[start.index][:3, 3],
+                                   atol=1e-4)
+        np.testing.assert_allclose(back[2, :3], want[start.index][2, :3], atol=1e-4)
+        assert client.camera.fov == pytest.approx(source.capture_fov[start.index], abs=1e-4)
+        first = app.last[cid]["latest"]
+        assert first.support.supported and first.support.nearest == start.index
+        _wait(lambda: tab.js("document.body.innerText.includes(\"inside the photos' support\")"), 10,
+              "the support line")
+        assert tab.screenshot().shape[0] > 0
+        # the preview has the browser's aspect; the splat layer is there, and toggles
+        pw, ph, _ = app.last[cid]["preview"]
+        assert pw / ph == pytest.approx(client.camera.aspect, rel=0.1) and pw * ph <= 1.1 * 32 * 24
+        # the layer is built but off until asked for (software WebGL washes the page out with it)
+        assert app.splats is not None and not app.splats.visible and not app.g_splats.value
+        centers, cov, _, _ = app.splat_arrays
+        assert len(centers) > 0 and np.isfinite(cov).all()
+        app.g_splats.value = True
+        assert app.splats.visible
         app.g_points.value = False  # the render alone on the canvas
         app.g_frusta.value = False
-        client = app.server.get_clients()[cid]
-        poses = source.capture_w2c.numpy()
+        app.g_splats.value = False
+        assert not app.splats.visible
         digests, shots = [], []
         for i in (0, 2):
             count = app.last[cid]["count"]

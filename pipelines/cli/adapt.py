@@ -10,13 +10,20 @@ HELP = "Adapt the model to one posed scene (leave-one-out fine-tuning for N seco
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments, number_in
+    from pipelines.cli.model_args import (
+        add_json_argument,
+        add_model_arguments,
+        add_output_argument,
+        add_overwrite_argument,
+        add_quiet_argument,
+        number_in,
+    )
     from pipelines.sizes import size_type
     from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig
 
     d = AdaptConfig()
     parser.add_argument("scene", help="a Scene folder (or a dataset folder `pointweave ingest` can import)")
-    parser.add_argument("-o", "--out", required=True, help="the adapted checkpoint (.pt)")
+    add_output_argument(parser, "the adapted checkpoint (.pt)")
     parser.add_argument("--seconds", type=number_in(float, 0, 86400, low_open=True), default=d.seconds,
                         help="time budget (default %(default)s s)")
     parser.add_argument("--params", choices=list(PARAM_GROUPS), default=d.params,
@@ -25,7 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=size_type(), default=d.size, metavar="WxH", help="training crop size")
     parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
     parser.add_argument("--max-steps", type=number_in(int, 1, 10**9), default=None, help="stop after this many steps")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "the checkpoint, its provenance and the final loss; the report is this object "
+                      "with or without --json")
     add_model_arguments(parser, point_budget=False, k_min=False)
 
 
@@ -37,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from pointweave.errors import PointWeaveError
     from pointweave.pretrained import load_model
 
-    out = check_output(args.out, args.overwrite)
+    out = check_output(args.output, args.overwrite)
     try:
         holdout = [int(v) for v in args.holdout.split(",") if v.strip()]
     except ValueError:
@@ -52,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                              seed=args.seed)
     cfg = AdaptConfig(seconds=args.seconds, params=args.params, lr=args.lr, size=tuple(args.size),
                       holdout=holdout, max_steps=args.max_steps, seed=args.seed)
-    log = adapt(model, scene, cfg, device=args.device)
+    log = adapt(model, scene, cfg, device=args.device, progress=not args.quiet)
     provenance = {"adapted_on": str(scene.root), "seconds": log[-1]["seconds"] if log else 0.0,
                   "steps": len(log), "params": cfg.params, "holdout": holdout,
                   "base_checkpoint": str(info.checkpoint) if info.checkpoint else None,

@@ -24,7 +24,14 @@ labelled) and OUT/growth.png, and prints the settings table.
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import number_in, seed_type
+    from pipelines.cli.model_args import (
+        add_json_argument,
+        add_output_argument,
+        add_overwrite_argument,
+        add_quiet_argument,
+        number_in,
+        seed_type,
+    )
     from pipelines.evaluation.bench import CLOCKS
     from pointweave.model.budget import BUDGET_SETTINGS
 
@@ -32,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("inputs", nargs="*", metavar="SCENES",
                         help="Scene folders, or dataset folders `pointweave ingest` can import")
-    parser.add_argument("-o", "--out", default=None, help="output folder: bench.json, pareto.png, growth.png")
+    add_output_argument(parser, "output folder: bench.json, pareto.png, growth.png", required=False)
     parser.add_argument("--sizes", type=number_in(int, 16, 8192), nargs="+", default=None, metavar="S",
                         help="square output sizes (default 128 256 512); context views are encoded at that size")
     parser.add_argument("--K", type=number_in(int, 1, 512), nargs="+", default=None, dest="Ks",
@@ -62,8 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weights for the preset they were trained for (default: the shipped weights)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     parser.add_argument("--seed", type=seed_type, default=0, help="seed of untrained presets' random weights")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "bench.json's contents, the files written and, with --budget-ms, the pick")
 
 
 def _read_json(path: Path) -> dict:
@@ -78,12 +86,16 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-def _pick(result: dict, budget_ms: float) -> None:
+def _pick(result: dict, budget_ms: float, as_json: bool = False) -> dict:
+    """The pick within ``budget_ms``: printed (a line and a JSON line), or only returned with ``as_json``."""
     from pipelines.evaluation.bench import format_pick, pick_within_budget
 
     best = pick_within_budget(result, budget_ms)
+    if as_json:
+        return {"budget_ms": budget_ms, "setting": best}
     print(format_pick(best, budget_ms))
     print(json.dumps({"budget_ms": budget_ms, "setting": best}))
+    return {"budget_ms": budget_ms, "setting": best}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,13 +117,15 @@ def run(args: argparse.Namespace) -> int:
     if args.from_json:
         if args.budget_ms is None:
             raise PointWeaveError("--from reads previous results for --budget-ms; pass --budget-ms MS with it")
-        _pick(_read_json(Path(args.from_json)), args.budget_ms)
+        pick = _pick(_read_json(Path(args.from_json)), args.budget_ms, as_json=args.json)
+        if args.json:
+            print(json.dumps(pick))
         return 0
     if not args.inputs:
         raise PointWeaveError("pass at least one scene to measure (or --budget-ms MS --from bench.json)")
-    if not args.out:
+    if not args.output:
         raise PointWeaveError("pass -o OUT, the folder for bench.json and the plots")
-    out = check_output(args.out, args.overwrite)
+    out = check_output(args.output, args.overwrite)
     base = QUICK if args.quick else BenchConfig()
     given = {"sizes": args.sizes, "Ks": args.Ks, "budgets": args.budgets, "presets": args.presets,
              "repeats": args.repeats, "triplets": args.triplets, "precisions": args.precisions}
@@ -134,6 +148,11 @@ def run(args: argparse.Namespace) -> int:
         write_pareto_png(tmp / "pareto.png", result)
         if result["growth"]:
             write_growth_png(tmp / "growth.png", result["growth"])
+    written = [out / "bench.json", out / "pareto.png"] + ([out / "growth.png"] if result["growth"] else [])
+    if args.json:
+        pick = _pick(result, args.budget_ms, as_json=True) if args.budget_ms is not None else None
+        print(json.dumps({"outputs": [str(p) for p in written], **result, "pick": pick}, default=str))
+        return 0
     print(format_table(result))
     untrained = [p for p, m in result["meta"]["models"].items() if m["untrained"]]
     if untrained:

@@ -14,12 +14,19 @@ HELP = "Evaluate PSNR/SSIM/LPIPS of the model and the baselines on scenes (Scene
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_model_arguments, number_in
+    from pipelines.cli.model_args import (
+        add_json_argument,
+        add_model_arguments,
+        add_output_argument,
+        add_overwrite_argument,
+        add_quiet_argument,
+        number_in,
+    )
     from pipelines.evaluation.evaluate import METHODS
     from pipelines.sizes import size_type
 
     parser.add_argument("inputs", nargs="+", help="Scene folders, or dataset folders `pointweave ingest` can import")
-    parser.add_argument("-o", "--out", required=True, help="output folder: summary.json, CSVs, grids/")
+    add_output_argument(parser, "output folder: summary.json, CSVs, grids/")
     parser.add_argument("--index", default=None,
                         help="RealEstate10K-style index JSON {key: {context: [...], target: [...]}} (one input)")
     parser.add_argument("--gap", type=number_in(int, 1, 1000), default=2,
@@ -38,11 +45,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
     parser.add_argument("--grids", type=number_in(int, 0, 1000), default=4,
                         help="PNG grids per scene (target | render | error)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "summary.json's meta and methods, and the output folder")
     add_model_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.model_args import progress_bars
+
+    with progress_bars(not args.quiet):  # evaluate_scene's bar and a dataset input's ingest bars
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     import torch
 
     from pipelines.cli.scenes import check_triplet_views, scene_for
@@ -61,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from pointweave.errors import PointWeaveError
     from pointweave.pretrained import load_model
 
-    out = check_output(args.out, args.overwrite)
+    out = check_output(args.output, args.overwrite)
     if args.index and len(args.inputs) != 1:
         raise PointWeaveError("--index describes one scene; pass exactly one input with it")
     # every scene and its index first: a scene too small fails before the model loads or anything is written
@@ -113,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists():
         shutil.rmtree(out)
     staging.rename(out)
+    if args.json:
+        print(json.dumps({"output": str(out), "meta": meta, "methods": summary}, default=str))
+        return 0
     print(format_table(summary))
     print(json.dumps({m: {k: s[k] for k in ("psnr", "ssim", "lpips")} for m, s in summary.items()}))
     return 0

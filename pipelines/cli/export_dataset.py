@@ -13,14 +13,20 @@ HELP = ("Export a Scene (or anything `pointweave ingest` reads) as a nerfstudio 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ingest.export_dataset import FORMATS
+    from pipelines.cli.model_args import (
+        add_json_argument,
+        add_output_argument,
+        add_overwrite_argument,
+        add_quiet_argument,
+    )
 
     parser.add_argument("input", help="a Scene folder, or a photo folder, video or dataset `pointweave ingest` reads")
-    parser.add_argument("-o", "--output", required=True, help="the dataset folder to write")
+    add_output_argument(parser, "the dataset folder to write")
     parser.add_argument("--format", choices=FORMATS, required=True,
                         help="nerfstudio: transforms.json + images/ + sparse_pc.ply; colmap: sparse/0/*.txt + images/")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
-    parser.add_argument("--json", action="store_true", help="print one JSON line: format, frames, points, path")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "format, frames, points, path")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                           "trainer randomly (gsplat: --init_type random)", stacklevel=1)
     if args.json:
         print(json.dumps(result.to_dict()))
-    elif not args.quiet:
+    else:  # the result, also with --quiet (which silences progress only, as everywhere)
         print(f"wrote {result.frames} frames and {result.points} points as a {result.format} dataset to "
               f"{result.path}")
     return 0

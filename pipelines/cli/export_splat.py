@@ -7,7 +7,16 @@ import json
 import time
 from pathlib import Path
 
-from pipelines.cli.model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args
+from pipelines.cli.model_args import (
+    add_json_argument,
+    add_model_arguments,
+    add_output_argument,
+    add_overwrite_argument,
+    add_quiet_argument,
+    add_scene_arguments,
+    cli_warnings,
+    config_from_args,
+)
 
 HELP = ("Encode a photo folder, video or Scene and export its points as 3D Gaussians: a 3D Gaussian Splatting "
         ".ply (SuperSplat, three.js viewers, viser) or an antimatter15 .splat.")
@@ -15,12 +24,10 @@ HELP = ("Encode a photo folder, video or Scene and export its points as 3D Gauss
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scene_arguments(parser)
-    parser.add_argument("-o", "--output", required=True,
-                        help="the file to write: .ply (INRIA 3D Gaussian Splatting layout) or .splat (antimatter15)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--json", action="store_true",
-                        help="print a one-line JSON summary (splats, dropped, path, format) instead of the report")
+    add_output_argument(parser, "the file to write: .ply (INRIA 3D Gaussian Splatting layout) or .splat (antimatter15)")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "splats, dropped, path, format")
     add_model_arguments(parser)
 
 

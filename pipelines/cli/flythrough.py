@@ -6,7 +6,11 @@ import argparse
 
 from pipelines.cli.model_args import (
     add_context_arguments,
+    add_json_argument,
     add_model_arguments,
+    add_output_argument,
+    add_overwrite_argument,
+    add_quiet_argument,
     add_render_arguments,
     add_scene_arguments,
     cli_warnings,
@@ -20,13 +24,13 @@ HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a S
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scene_arguments(parser)
-    parser.add_argument("-o", "--output", required=True, help="the .mp4 to write, or the folder of PNG frames with "
+    add_output_argument(parser, "the .mp4 to write, or the folder of PNG frames with "
                         "--output-format images (plus _contact.png, _cameras.json, _support.png and _timings.json "
                         "beside it)")
     parser.add_argument("--ply", default=None, help="also export the encoded points to this PLY")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "the run's summary")
     add_render_arguments(parser)
     add_context_arguments(parser)
     add_model_arguments(parser)

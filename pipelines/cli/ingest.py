@@ -34,17 +34,24 @@ def min_registered_type(text: str) -> int | float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ingest.detect import FORMATS
-    from pipelines.cli.model_args import number_in, seed_type
+    from pipelines.cli.model_args import (
+        add_json_argument,
+        add_output_argument,
+        add_overwrite_argument,
+        add_quiet_argument,
+        number_in,
+        seed_type,
+    )
 
     parser.add_argument("source", help="folder of photos, a video file, or a dataset folder/file")
-    parser.add_argument("-o", "--output", required=True, help="Scene folder to write")
+    add_output_argument(parser, "Scene folder to write")
     parser.add_argument("--format", choices=FORMATS, default=None, help="input kind (default: detected)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    add_overwrite_argument(parser)
     parser.add_argument("--resolution", type=number_in(int, 16, 16384), default=None,
                         help="long side of the written images (default: 1024 for photos/video, source "
                              "size for datasets)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    add_quiet_argument(parser)
+    add_json_argument(parser, "the ingest report")
     sfm = parser.add_argument_group("photos and video (structure from motion)")
     sfm.add_argument("--max-image-size", type=number_in(int, 64, 16384), default=1600,
                      help="long side for SfM (default 1600)")
@@ -57,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sfm.add_argument("--camera-per-image", action="store_true", help="never share intrinsics between photos")
     sfm.add_argument("--fixed-principal-point", action="store_true",
                      help="never refine the principal point (default: refined for cameras shared by >= 30 photos)")
-    sfm.add_argument("--seed", type=seed_type, default=0)
+    sfm.add_argument("--seed", type=seed_type, default=0, help="seed of SfM's random sampling (default 0)")
     sfm.add_argument("--min-registered", type=min_registered_type, default=2, metavar="FRACTION|COUNT",
                      help="fail unless SfM poses this many photos: a fraction (0.8) or a count (20); default 2")
     sfm.add_argument("--verbose-colmap", action="store_true", help="show COLMAP's own log")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -73,6 +74,60 @@ def agreement_type(text: str) -> str:
     except PointWeaveError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
     return text
+
+
+# The habits every command shares (issue #31): the same option, the same name and meaning everywhere.
+QUIET_HELP = ("no progress bars or progress lines on stderr; the result on stdout, warnings and errors still "
+              "print")
+JSON_HELP = "print the report as one JSON object on stdout, and nothing else there"
+OVERWRITE_HELP = "replace existing outputs (default: refuse when one exists)"
+
+
+def add_output_argument(parser: argparse.ArgumentParser, what: str, required: bool = True, default=None) -> None:
+    """``-o/--output/--out``: the one output option of every command, ``args.output``; ``what`` it names."""
+    parser.add_argument("-o", "--output", "--out", dest="output", required=required, default=default,
+                        metavar="OUTPUT", help=f"{what} (-o, --output and --out are one option)")
+
+
+def add_overwrite_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+
+
+def add_quiet_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quiet", action="store_true", help=QUIET_HELP)
+
+
+def add_json_argument(parser: argparse.ArgumentParser, what: str = "") -> None:
+    parser.add_argument("--json", action="store_true", help=JSON_HELP + (f" ({what})" if what else ""))
+
+
+@contextlib.contextmanager
+def progress_bars(enabled: bool) -> Iterator[None]:
+    """No tqdm bar anywhere while the body runs when not ``enabled`` (``--quiet``), also in library code
+    that takes no ``progress`` flag: every bar is made with ``disable=True``, and ``TQDM_DISABLE=1`` is set
+    for child processes (tqdm reads it when imported). Both are put back afterwards."""
+    if enabled:
+        yield
+        return
+    from tqdm import std
+
+    original = std.tqdm.__init__
+
+    def quiet_init(self, *args, **kwargs):
+        kwargs["disable"] = True
+        original(self, *args, **kwargs)
+
+    previous = os.environ.get("TQDM_DISABLE")
+    std.tqdm.__init__ = quiet_init
+    os.environ["TQDM_DISABLE"] = "1"
+    try:
+        yield
+    finally:
+        std.tqdm.__init__ = original
+        if previous is None:
+            os.environ.pop("TQDM_DISABLE", None)
+        else:
+            os.environ["TQDM_DISABLE"] = previous
 
 
 def add_model_arguments(parser: argparse.ArgumentParser, point_budget: bool = True, k_min: bool = True) -> None:

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 
 from pipelines.cli.model_args import (
+    add_json_argument,
     add_model_arguments,
+    add_output_argument,
+    add_overwrite_argument,
+    add_quiet_argument,
     add_render_arguments,
     cli_warnings,
     config_from_args,
@@ -17,13 +21,13 @@ HELP = "Render a video from a PLY written by `pointweave export-ply` (no re-enco
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", required=True, help="points.ply (with its .pointweave.json and .npz beside it)")
-    parser.add_argument("-o", "--output", required=True, help="the .mp4 to write")
+    add_output_argument(parser, "the .mp4 to write")
     parser.add_argument("--scene", default=None,
                         help="Scene whose cameras the trajectory passes (default: the one the sidecar names, "
                              "else the context cameras)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars or summary table")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    add_overwrite_argument(parser)
+    add_quiet_argument(parser)
+    add_json_argument(parser, "the run's summary")
     add_render_arguments(parser)
     add_model_arguments(parser, point_budget=False)
 

@@ -21,13 +21,14 @@ HELP = "Train a PointWeave preset (procedural data, a sample pool, or Scene fold
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import number_in, seed_type
+    from pipelines.cli.model_args import add_output_argument, add_quiet_argument, number_in, seed_type
     from pipelines.sizes import size_type
     from pipelines.training.train import TrainConfig
 
     d = TrainConfig()
     parser.add_argument("--preset", default=d.preset, help="model preset (default: %(default)s)")
-    parser.add_argument("-o", "--out", default=d.out_dir, help="run folder: checkpoints, logs, validation PNGs")
+    add_output_argument(parser, "run folder: checkpoints, logs, validation PNGs (default: %(default)s)", required=False,
+                        default=d.out_dir)
     parser.add_argument("--steps", type=number_in(int, 1, 10**9), default=d.steps, help="total optimizer steps")
     parser.add_argument("--max-minutes", type=number_in(float, 0, 10**6, low_open=True), default=d.max_minutes,
                         metavar="MINUTES",
@@ -88,8 +89,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-every", type=number_in(int, 1, 10**9), default=d.log_every)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--init-checkpoint", default=None, help="start from these weights (new optimizer)")
-    parser.add_argument("--seed", type=seed_type, default=d.seed)
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--seed", type=seed_type, default=d.seed, help="seed of the weights and the data order")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
+                        help="cpu, cuda or cuda:N (default: cuda when available, else cpu)")
+    add_quiet_argument(parser)
 
 
 def _procedural_dataset(args, size):
@@ -220,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
             device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
             torch.cuda.set_device(device)
     cfg = TrainConfig(
-        preset=args.preset, out_dir=args.out, steps=args.steps, batch_size=args.batch_size,
+        preset=args.preset, out_dir=args.output, steps=args.steps, batch_size=args.batch_size,
         image_size=tuple(args.size), num_context=args.context, num_targets=args.targets,
         lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, lr_sparse=getattr(args, "lr_sparse", None),
         warmup_steps=args.warmup,
@@ -271,8 +274,11 @@ def run(args: argparse.Namespace) -> int:
 
         (Path(cfg.out_dir) / "train_config.json").write_text(json.dumps(
             {"train": dataclasses.asdict(cfg), "model": model_cfg.to_dict(), "argv": sys.argv}, indent=1))
+    from pipelines.cli.model_args import progress_bars
+
     try:
-        trainer.fit()
+        with progress_bars(not getattr(args, "quiet", False)):
+            trainer.fit()
     finally:
         if dist.is_initialized():
             dist.destroy_process_group()

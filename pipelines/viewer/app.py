@@ -28,13 +28,14 @@ import numpy as np
 from pipelines.render.support import MAX_ANGLE_DEG, MAX_SPACINGS
 from pointweave.errors import PointWeaveError
 
-from .live import LiveRenderer, LiveSettings, RenderResult
+from .live import LiveRenderer, LiveSettings, RenderResult, preview_size
 from .overlay import tint
 from .path_editor import PathModel
 from .progressive import ProgressiveLoop, refine_widths
-from .source import ViewerSource, subsample
+from .source import ViewerSource, splat_arrays, subsample
 
-__all__ = ["LOCAL_HOSTS", "ViewerApp", "ViewerOptions", "serve_notice"]
+__all__ = ["LOCAL_HOSTS", "StartCamera", "ViewerApp", "ViewerOptions", "serve_notice", "start_camera", "start_view",
+           "viser_camera", "w2c_from_camera"]
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 PREVIEW_WIDTHS = ("64", "80", "96", "128")
@@ -86,6 +87,46 @@ def w2c_from_camera(wxyz, position) -> np.ndarray:
     out[:3, :3] = R.T
     out[:3, 3] = -R.T @ np.asarray(position, dtype=np.float64)
     return out
+
+
+@dataclass
+class StartCamera:
+    """The camera a tab opens at, in viser's terms: ``position``, ``look_at``, ``up`` (world), ``wxyz``
+    (c2w, OpenCV axes), vertical ``fov`` (radians), and the capture view ``index`` it is."""
+
+    index: int
+    position: np.ndarray
+    look_at: np.ndarray
+    up: np.ndarray
+    wxyz: np.ndarray
+    fov: float
+
+
+def start_view(capture_w2c: np.ndarray) -> int:
+    """The capture view a tab opens at: the photo whose centre is nearest the centroid of the photos'
+    centres (the middle of a capture path; on a ring, the first of the photos nearest its middle)."""
+    w2c = np.asarray(capture_w2c, dtype=np.float64)
+    centres = -np.einsum("nji,nj->ni", w2c[:, :3, :3], w2c[:, :3, 3])
+    return int(np.argmin(np.linalg.norm(centres - centres.mean(0), axis=1)))
+
+
+def viser_camera(w2c: np.ndarray, look_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(position, look_at, up)`` of viser's camera at OpenCV ``w2c (4, 4)`` (x right, y down, z forward):
+    the camera's centre, the point ``look_distance`` ahead on its optical axis, and its own up (−y), so
+    viser's look-at camera has exactly the photo's orientation."""
+    w2c = np.asarray(w2c, dtype=np.float64)
+    R = w2c[:3, :3]
+    position = -R.T @ w2c[:3, 3]
+    return position, position + R[2] * float(look_distance), -R[1]
+
+
+def start_camera(capture_w2c: np.ndarray, capture_fov, look_distance: float) -> StartCamera:
+    """:class:`StartCamera` of :func:`start_view`'s photo, with that photo's vertical FOV."""
+    i = start_view(capture_w2c)
+    M = np.asarray(capture_w2c, dtype=np.float64)[i]
+    position, look_at, up = viser_camera(M, look_distance)
+    wxyz, _ = _pose(M)
+    return StartCamera(i, position, look_at, up, np.asarray(wxyz, dtype=np.float64), float(capture_fov[i]))
 
 
 def _point_size(xyz: np.ndarray, spacing: float) -> float:
@@ -143,6 +184,7 @@ class ViewerApp:
         H, W = source.encode_size
         self.path = PathModel(size=(H, W))
         self.loops: dict[int, ProgressiveLoop] = {}
+        self.placed: set[int] = set()  # tabs whose camera was put at the start photo
         self.last: dict[int, dict] = {}
         self.renders: list[dict] = []
         self.render_thread: threading.Thread | None = None
@@ -163,6 +205,17 @@ class ViewerApp:
         self._build_gui()
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
+        # the opening view's context set is encoded now, while the user opens the page, not after
+        self.warmed = threading.Event()
+        threading.Thread(target=self._warm, name="pointweave-view-warm", daemon=True).start()
+
+    def _warm(self) -> None:
+        try:
+            self.live.warm(self.start.index)
+        except Exception as err:  # noqa: BLE001 - the first render meets (and reports) the same error
+            self.say(f"could not encode the opening view ahead: {_one_line(err)}")
+        finally:
+            self.warmed.set()
 
     # ------------------------------------------------------------------ info
     @property
@@ -221,17 +274,37 @@ class ViewerApp:
         self._show_points(self.options.points_shown)
         self.curve = None
         self.key_frusta: list = []
-        # the browser starts at the first photo, looking at the scene; the near plane (just beyond the frusta's
-        # depth) clips the frustum of a photo the camera sits at, which would hide the render
-        wxyz, pos = _pose(w2c[0])
-        fwd = w2c[0][2, :3]
+        # the browser opens at a photo (the one nearest the middle of the capture), looking along its axis at
+        # the scene's depth, with its FOV; the near plane (just beyond the frusta's depth) clips the frustum
+        # of the photo the camera sits at, which would hide the render
+        self.start = start_camera(w2c, src.capture_fov, max(src.depth, 2 * NEAR_SPACINGS * spacing))
         cam = self.server.initial_camera
-        cam.position = tuple(float(x) for x in pos)
-        cam.look_at = tuple(float(x) for x in pos + fwd * src.depth)
-        cam.up = tuple(float(x) for x in up)
-        cam.fov = float(src.capture_fov[0])
+        cam.position = tuple(float(x) for x in self.start.position)
+        cam.look_at = tuple(float(x) for x in self.start.look_at)
+        cam.up = tuple(float(x) for x in self.start.up)
+        cam.fov = self.start.fov
         cam.near = NEAR_SPACINGS * spacing
         cam.far = 1000.0 * max(src.depth, spacing)
+        self.splats = None
+        self.splat_arrays = None
+        self._show_splats(self.options.points_shown)
+
+    def _show_splats(self, budget: int) -> None:
+        """The encoded points as Gaussian splats (:func:`~pipelines.viewer.source.splat_arrays`), a layer
+        beside the point cloud, in the viewer's frame like everything else in the scene."""
+        points = self.source.point_set()
+        if points is None:
+            return
+        stride = getattr(getattr(self.source.model, "cfg", None), "stride", None)
+        self.splat_arrays = splat_arrays(points, int(budget), stride=stride)
+        centers, covariances, rgbs, opacities = self.splat_arrays
+        if self.splats is not None:
+            self.splats.remove()
+            self.splats = None
+        if len(centers):
+            self.splats = self.server.scene.add_gaussian_splats("/splats", centers=centers, covariances=covariances,
+                                                                rgbs=rgbs, opacities=opacities)
+            self.splats.visible = bool(getattr(self, "g_splats", None) is not None and self.g_splats.value)
 
     def _show_points(self, budget: int) -> None:
         xyz, rgb = subsample(self.source.cloud_xyz, self.source.cloud_rgb, int(budget))
@@ -306,6 +379,10 @@ class ViewerApp:
         with gui.add_folder("Scene"):
             self.g_frusta = gui.add_checkbox("Photos (frusta)", initial_value=True)
             self.g_points = gui.add_checkbox("Featured points", initial_value=True)
+            # off by default: under software WebGL (a browser without a GPU) viser's splat shader washes the page out
+            self.g_splats = gui.add_checkbox("Gaussian splats", initial_value=False,
+                                             hint="the encoded points as 3D Gaussians (as `pointweave export-splat` "
+                                                  "writes them; needs a browser with GPU WebGL)")
             self.g_points_n = gui.add_slider("Points shown", min=1000, max=max(2000, min(500_000, len(src.cloud_xyz))),
                                              step=1000, initial_value=min(self.options.points_shown,
                                                                           max(2000, len(src.cloud_xyz))))
@@ -349,6 +426,7 @@ class ViewerApp:
         self.g_frusta.on_update(g(lambda _: [setattr(f, "visible", self.g_frusta.value) for f in self.frusta]))
         self.g_points.on_update(g(lambda _: setattr(self.cloud, "visible", self.g_points.value)))
         self.g_points_n.on_update(g(lambda _: self._points_budget()))
+        self.g_splats.on_update(g(lambda _: self._splats_visible()))
         self.g_add.on_click(g(self._add_key))
         self.g_goto.on_click(g(self._goto_key))
         self.g_up.on_click(g(lambda _: self._move_key(-1)))
@@ -374,8 +452,10 @@ class ViewerApp:
         cid = client.client_id
 
         def render(view, width, cancelled):
-            w2c, fov, aspect = view
-            return self.live.render(w2c, fov, aspect, width, cancelled)
+            w2c, fov, aspect, window_px = view
+            coarse = width == self.settings.preview_width < self.settings.full_width  # the first of several
+            size = preview_size(aspect, width, window_px) if coarse else None
+            return self.live.render(w2c, fov, aspect, width, cancelled, size=size)
 
         def publish(view, width, result: RenderResult, final: bool):
             image = result.image
@@ -388,6 +468,7 @@ class ViewerApp:
                                on_error=self.error)
         with self._lock:
             self.loops[cid] = loop
+            self.placed.discard(cid)
 
         @client.camera.on_update
         def _(camera) -> None:
@@ -395,9 +476,21 @@ class ViewerApp:
 
         self._request(cid, client.camera)
 
+    def _place(self, client) -> None:
+        """Put a new tab's camera at the start photo (:attr:`start`). viser's initial camera says where a
+        tab opens, but the tab reports whatever camera it has (a reloaded page its last one, the default one
+        if the initial pose came late), so the first report is answered with the start pose itself."""
+        s = self.start
+        with client.atomic():
+            client.camera.fov = s.fov
+            client.camera.up_direction = s.up
+            client.camera.position = s.position
+            client.camera.look_at = s.look_at
+
     def _disconnect(self, client) -> None:
         with self._lock:
             loop = self.loops.pop(client.client_id, None)
+            self.placed.discard(client.client_id)
         if loop is not None:
             loop.stop(timeout=0.1)
 
@@ -405,9 +498,13 @@ class ViewerApp:
         try:
             if camera.update_timestamp == 0.0:
                 return
+            if cid not in self.placed:
+                self.placed.add(cid)
+                self._place(camera.client)
             w2c = w2c_from_camera(camera.wxyz, camera.position)
             aspect = camera.aspect if camera.image_height else 1.0
-            view = (w2c, float(camera.fov), float(aspect))
+            window_px = int(camera.image_width) * int(camera.image_height)
+            view = (w2c, float(camera.fov), float(aspect), window_px)
         except Exception:  # noqa: BLE001 - a half-initialised camera message: wait for the next
             return
         loop = self.loops.get(cid)
@@ -429,7 +526,7 @@ class ViewerApp:
     def _report(self, cid: int, result: RenderResult, final: bool) -> None:
         state = self.last.setdefault(cid, {})
         h, w = result.image.shape[:2]
-        key = "full" if final else ("preview" if w == self.settings.preview_width else "refine")
+        key = "full" if final else ("preview" if result.width == self.settings.preview_width else "refine")
         state[key] = (w, h, result.ms)
         if result.encode_ms > 0:
             state["encode"] = (result.encode_ms, list(result.views))
@@ -463,6 +560,10 @@ class ViewerApp:
     def _views(self) -> None:
         self.live.set_views(int(self.g_views.value))
         self._rerender()
+
+    def _splats_visible(self) -> None:
+        if self.splats is not None:
+            self.splats.visible = bool(self.g_splats.value)
 
     def _points_budget(self) -> None:
         visible = self.g_points.value

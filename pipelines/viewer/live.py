@@ -29,7 +29,8 @@ from pointweave.options import RenderOptions
 
 from .overlay import SupportReading, read_support
 
-__all__ = ["LiveRenderer", "LiveSettings", "RenderCancelled", "RenderResult", "intrinsics_for", "view_size"]
+__all__ = ["LiveRenderer", "LiveSettings", "RenderCancelled", "RenderResult", "intrinsics_for", "preview_size",
+           "view_size"]
 
 LIVE_CHUNK = 2048  # pixels per render chunk: the cancellation granularity (a few tens of ms on a CPU)
 MIN_SIDE = 8
@@ -75,7 +76,7 @@ class LiveSettings:
 
 @dataclass
 class RenderResult:
-    """One rendered view: ``image (H, W, 3)`` uint8, its width, render ms (without ``encode_ms``, the
+    """One rendered view: ``image (H, W, 3)`` uint8, the width it was asked at, render ms (without ``encode_ms``, the
     encode of a context set met for the first time), the views it used and its support."""
 
     image: np.ndarray
@@ -91,6 +92,21 @@ def view_size(width: int, aspect: float) -> tuple[int, int]:
     width = max(MIN_SIDE, int(width))
     aspect = aspect if math.isfinite(aspect) and aspect > 0 else 1.0
     return max(MIN_SIDE, int(round(width / aspect))), width
+
+
+def preview_size(aspect: float, width: int, window_pixels: int = 0) -> tuple[int, int]:
+    """``(H, W)`` of the coarse first render of a browser view of ``aspect`` (w/h; viser's
+    ``client.camera.aspect``): the pixel count of a 4:3 view ``width`` pixels wide (``--preview-width``:
+    80 → 4800 pixels, whatever the window's shape), at the browser's aspect, so the preview stretched
+    over the window is not distorted. Never more pixels than the window has (``window_pixels``, 0:
+    unknown); each side at least ``MIN_SIDE``."""
+    aspect = float(aspect) if math.isfinite(aspect) and aspect > 0 else 1.0
+    pixels = max(MIN_SIDE * MIN_SIDE, int(width) * int(round(0.75 * int(width))))
+    if window_pixels and window_pixels > 0:
+        pixels = max(MIN_SIDE * MIN_SIDE, min(pixels, int(window_pixels)))
+    W = max(MIN_SIDE, int(round(math.sqrt(pixels * aspect))))
+    H = max(MIN_SIDE, int(round(math.sqrt(pixels / aspect))))
+    return H, W
 
 
 def intrinsics_for(fov_y_rad: float, size: tuple[int, int]) -> Tensor:
@@ -194,11 +210,13 @@ class LiveRenderer:
         return read_support(np.asarray(w2c, dtype=np.float64), self.capture)
 
     def render(self, w2c, fov_y_rad: float, aspect: float, width: int,
-               cancelled: Callable[[], bool] = lambda: False) -> RenderResult:
+               cancelled: Callable[[], bool] = lambda: False, size: tuple[int, int] | None = None) -> RenderResult:
         """Camera ``w2c (4, 4)`` (viewer frame, OpenCV) with vertical FOV ``fov_y_rad`` at ``width`` pixels
-        and ``aspect`` (w/h). Raises :class:`RenderCancelled` when ``cancelled()`` turns true mid-render."""
+        and ``aspect`` (w/h), or at ``size (H, W)`` when given (the preview: :func:`preview_size`; the
+        result's ``width`` stays ``width``, the level it renders). Raises :class:`RenderCancelled` when
+        ``cancelled()`` turns true mid-render."""
         w2c = torch.as_tensor(np.asarray(w2c, dtype=np.float64))
-        size = view_size(width, aspect)
+        size = tuple(int(x) for x in size) if size is not None else view_size(width, aspect)
         K = intrinsics_for(fov_y_rad, size)
         timings = _CancellableTimings(cancelled)
         with self.lock:
@@ -219,7 +237,7 @@ class LiveRenderer:
             ms = 1000.0 * (time.perf_counter() - t0) - encode_ms
         self.frames += 1
         image8 = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
-        return RenderResult(image8, size[1], ms, views, self.support(w2c.numpy()), encode_ms)
+        return RenderResult(image8, int(width), ms, views, self.support(w2c.numpy()), encode_ms)
 
     def _render_set(self, key, w2c, K, size, timings) -> Tensor:
         points, sim = self.renderer.encoded(key)
@@ -238,8 +256,9 @@ class LiveRenderer:
             out = self.model.render(points, cams, self.options, K=K_ray, chunk=LIVE_CHUNK, timings=timings)
         return out.image[0, 0].clamp(0.0, 1.0).float().cpu()
 
-    def warm(self) -> None:
-        """Encode the set of the first capture camera (so the first view does not pay for it)."""
+    def warm(self, view: int = 0) -> None:
+        """Encode the set(s) of capture camera ``view`` (so the first view there does not pay for it)."""
         if self.renderer is not None:
             with self.lock:
-                self.renderer.encoded(self.context_for(self.capture_w2c[0]))
+                for key, _ in self.context_parts(self.capture_w2c[view]):
+                    self.renderer.encoded(key)

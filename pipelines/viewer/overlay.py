@@ -36,7 +36,7 @@ class SupportReading:
 
     def text(self, names: list[str] | None = None) -> str:
         name = names[self.nearest] if names else str(self.nearest)
-        verdict = "supported" if self.supported else "OUTSIDE the photos' support"
+        verdict = "inside the photos' support" if self.supported else "OUTSIDE the photos' support"
         return (f"{verdict}: {self.distance_spacings:.2f} capture spacings from {name} (<= {MAX_SPACINGS:g}), "
                 f"{self.angle_deg:.0f} deg from its view (<= {MAX_ANGLE_DEG:g})")
 

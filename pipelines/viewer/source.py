@@ -15,7 +15,7 @@ from torch import Tensor
 
 from pipelines.render.context_choice import PointSetCache, scene_depth
 
-__all__ = ["ViewerSource", "load_source", "thumbnail"]
+__all__ = ["ViewerSource", "load_source", "splat_arrays", "thumbnail"]
 
 THUMB_WIDTH = 96
 
@@ -69,6 +69,15 @@ class ViewerSource:
     cfg: Any
     preset_points: dict = field(default_factory=dict)
     fixed_points: tuple | None = None
+
+    def point_set(self):
+        """The encoded :class:`~pointweave.model.points.PointSet` the featured points come from (the covering
+        set, or the PLY's), in the viewer's frame; None when there is none."""
+        if self.fixed_points is not None and self.fixed_points[0] is not None:
+            return self.fixed_points[0]
+        for points, _ in (self.preset_points or {}).values():
+            return points
+        return None
 
 
 def _fov_aspect(K: np.ndarray, H: int, W: int) -> tuple[float, float]:
@@ -147,3 +156,31 @@ def subsample(xyz: np.ndarray, rgb: np.ndarray, budget: int, seed: int = 0) -> t
 
 def as_tensor(x) -> Tensor:
     return torch.as_tensor(np.asarray(x, dtype=np.float64))
+
+
+def splat_arrays(points, budget: int | None = None, stride: int | None = None,
+                 seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The viewer's splat layer of ``points`` (a PointSet, batch 1, in the viewer's frame):
+    ``(centers (N, 3), covariances (N, 3, 3), rgbs (N, 3), opacities (N, 1))`` float32, as
+    ``server.scene.add_gaussian_splats`` takes them.
+
+    The Gaussians are ``pointweave export-splat``'s (:func:`~pointweave.splat_export.splats_from_points`),
+    built with the identity similarity: the viewer shows the scene in its normalized frame (the frame its
+    capture cameras and featured points are in), so centres and scales stay in that frame; covariance
+    ``R · diag(scale)² · Rᵀ``, symmetrised. At most ``budget`` of them (the same seeded choice as
+    :func:`subsample`); ``stride``: the lifting grid (None: the point set's cameras at stride 4, the
+    exporter's default)."""
+    from pointweave.splat_export import SplatOptions, splats_from_points
+
+    options = SplatOptions() if stride is None else SplatOptions(stride=int(stride))
+    splats = splats_from_points(points, None, options)
+    n = len(splats)
+    keep = np.arange(n)
+    if budget is not None and n > budget:
+        keep = np.sort(np.random.default_rng(seed).choice(n, size=int(budget), replace=False))
+    cov = splats.covariances()[keep]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    f32 = np.float32
+    return (np.ascontiguousarray(splats.positions[keep], f32), np.ascontiguousarray(cov, f32),
+            np.ascontiguousarray(np.clip(splats.colors[keep], 0, 1), f32),
+            np.ascontiguousarray(splats.opacities[keep, None], f32))

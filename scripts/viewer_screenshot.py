@@ -1,0 +1,182 @@
+"""Screenshot `pointweave view` in headless Chromium, and time page load -> first refined render.
+
+    python scripts/viewer_screenshot.py ../shared/data/middlebury_templeRing -o docs/viewer_temple.jpg
+
+Loads the input as `pointweave view` does, serves it on a free local port, opens it in headless Chromium
+(``--window-size``), waits for the first full-resolution render of the opening camera, prints a JSON line
+(times, the opening camera's support, the sizes rendered) and saves the page as a JPEG (quality lowered
+until it is under ``--max-kb``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class DevTools:
+    """The few Chrome DevTools Protocol calls needed, over websockets (viser's own dependency)."""
+
+    def __init__(self, port: int, timeout: float = 30.0):
+        from websockets.sync.client import connect
+
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2).read())
+                page = next(p for p in pages if p.get("type") == "page")
+                break
+            except (OSError, StopIteration, ValueError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self.ws = connect(page["webSocketDebuggerUrl"], max_size=64 * 2**20, open_timeout=10)
+        self.next_id = 0
+
+    def call(self, method: str, **params):
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv(timeout=60))
+            if msg.get("id") == self.next_id:
+                if "error" in msg:
+                    raise RuntimeError(msg["error"])
+                return msg["result"]
+
+    def js(self, expression: str):
+        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
+
+    def screenshot(self) -> np.ndarray:
+        import cv2
+
+        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def _wait(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def save_jpeg(image: np.ndarray, path: Path, max_kb: float) -> int:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for quality in range(90, 30, -5):
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if ok and len(buf) <= max_kb * 1024:
+            break
+    path.write_bytes(buf.tobytes())
+    return quality
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("input", help="photos, a dataset or a Scene folder, or a featured PLY")
+    parser.add_argument("-o", "--output", default=None, help="the JPEG (default: none, timing only)")
+    parser.add_argument("--window", default="1280,800", help="browser window W,H (default 1280,800)")
+    parser.add_argument("--render-width", type=int, default=256)
+    parser.add_argument("--preview-width", type=int, default=80)
+    parser.add_argument("--no-splats", action="store_true", help="the splat layer off in the screenshot")
+    parser.add_argument("--no-points", action="store_true", help="the featured points off in the screenshot")
+    parser.add_argument("--scene-dir", default=None, help="where the input is ingested (default: a temp folder)")
+    parser.add_argument("--max-kb", type=float, default=150.0)
+    parser.add_argument("--untrained", action="store_true")
+    parser.add_argument("--timeout", type=float, default=300.0)
+    args = parser.parse_args(argv)
+
+    from pipelines.render.config import FlythroughConfig
+    from pipelines.viewer.app import ViewerApp, ViewerOptions
+    from pipelines.viewer.source import load_source
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        print("chromium is not installed", file=sys.stderr)
+        return 2
+    tmp = Path(tempfile.mkdtemp(prefix="viewer_screenshot_"))
+    t0 = time.perf_counter()
+    src = load_source(args.input, FlythroughConfig(untrained=args.untrained, progress=False),
+                      Path(args.scene_dir) if args.scene_dir else tmp / "scene")
+    load_s = time.perf_counter() - t0
+    t_app = time.perf_counter()
+    app = ViewerApp(src, ViewerOptions(port=_free_port(), output_dir=tmp / "out", preview_width=args.preview_width,
+                                       full_width=args.render_width, quiet=True))
+    app.g_splats.value = not args.no_splats
+    if args.no_points:
+        app.g_points.value = False
+    devtools_port = _free_port()
+    proc = subprocess.Popen([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                             "--disable-component-update", "--disable-sync", "--no-first-run",
+                             "--enable-unsafe-swiftshader", f"--user-data-dir={tmp / 'profile'}",
+                             f"--remote-debugging-port={devtools_port}", f"--window-size={args.window}",
+                             "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    tab = None
+    try:
+        tab = DevTools(devtools_port)
+        app.warmed.wait(args.timeout)  # the opening view's set, encoded while `pointweave view` prints its URL
+        warm_s = time.perf_counter() - t_app
+        t_nav = time.perf_counter()
+        tab.call("Page.navigate", url=app.url)
+        _wait(lambda: len(app.loops) > 0, args.timeout, "a client")
+        t_client = time.perf_counter()
+        cid = next(iter(app.loops))
+        _wait(lambda: "preview" in app.last.get(cid, {}), args.timeout, "the first preview")
+        t_preview = time.perf_counter()
+        _wait(lambda: "full" in app.last.get(cid, {}), args.timeout, "the first refined render")
+        t_full = time.perf_counter()
+        state = app.last[cid]
+        latest = state["latest"]
+        time.sleep(1.5)  # the page draws the last background image and the splats
+        _wait(lambda: tab.js("document.body.innerText.includes(\"photos' support\")"), 20, "the support line")
+        text = tab.js("document.body.innerText") or ""
+        support_line = next((line for line in text.splitlines() if "capture spacings" in line), "")
+        shot = tab.screenshot()
+        report = {"input": args.input, "load_s": round(load_s, 1), "views": len(src.names),
+                  "server_start_to_opening_view_encoded_s": round(warm_s, 2),
+                  "page_load_to_client_s": round(t_client - t_nav, 2),
+                  "page_load_to_first_preview_s": round(t_preview - t_nav, 2),
+                  "page_load_to_first_refined_s": round(t_full - t_nav, 2),
+                  "preview": state.get("preview"), "full": state.get("full"),
+                  "support": latest.support.text(src.names) if latest.support else None,
+                  "support_line_in_page": support_line, "window": args.window,
+                  "splats": len(app.splat_arrays[0]) if app.splat_arrays is not None else 0}
+        if args.output:
+            quality = save_jpeg(shot, Path(args.output), args.max_kb)
+            report.update(output=args.output, jpeg_quality=quality, kb=round(Path(args.output).stat().st_size / 1024))
+        print(json.dumps(report))
+    finally:
+        if tab is not None:
+            tab.close()
+        proc.terminate()
+        proc.wait(10)
+        app.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
