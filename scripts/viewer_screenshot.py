@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -23,6 +24,9 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+
+# WebGL through ANGLE on SwiftShader (software); POINTWEAVE_GL_FLAGS overrides, e.g. "--disable-gpu"
+GL_FLAGS = os.environ.get("POINTWEAVE_GL_FLAGS", "--use-angle=swiftshader --enable-unsafe-swiftshader").split()
 
 
 def _free_port() -> int:
@@ -130,9 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.no_points:
         app.g_points.value = False
     devtools_port = _free_port()
-    proc = subprocess.Popen([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    proc = subprocess.Popen([chromium, "--headless", "--no-sandbox", *GL_FLAGS, "--disable-background-networking",
                              "--disable-component-update", "--disable-sync", "--no-first-run",
-                             "--enable-unsafe-swiftshader", f"--user-data-dir={tmp / 'profile'}",
+                             f"--user-data-dir={tmp / 'profile'}",
                              f"--remote-debugging-port={devtools_port}", f"--window-size={args.window}",
                              "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     tab = None
