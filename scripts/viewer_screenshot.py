@@ -11,70 +11,21 @@ until it is under ``--max-kb``).
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 
+from pipelines.viewer.headless import DevTools, free_port
+
 # WebGL through ANGLE on SwiftShader (software); POINTWEAVE_GL_FLAGS overrides, e.g. "--disable-gpu"
 GL_FLAGS = os.environ.get("POINTWEAVE_GL_FLAGS", "--use-angle=swiftshader --enable-unsafe-swiftshader").split()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class DevTools:
-    """The few Chrome DevTools Protocol calls needed, over websockets (viser's own dependency)."""
-
-    def __init__(self, port: int, timeout: float = 30.0):
-        from websockets.sync.client import connect
-
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2).read())
-                page = next(p for p in pages if p.get("type") == "page")
-                break
-            except (OSError, StopIteration, ValueError):
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
-        self.ws = connect(page["webSocketDebuggerUrl"], max_size=64 * 2**20, open_timeout=10)
-        self.next_id = 0
-
-    def call(self, method: str, **params):
-        self.next_id += 1
-        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
-        while True:
-            msg = json.loads(self.ws.recv(timeout=60))
-            if msg.get("id") == self.next_id:
-                if "error" in msg:
-                    raise RuntimeError(msg["error"])
-                return msg["result"]
-
-    def js(self, expression: str):
-        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
-
-    def screenshot(self) -> np.ndarray:
-        import cv2
-
-        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
-        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-
-    def close(self) -> None:
-        self.ws.close()
 
 
 def _wait(predicate, timeout: float, what: str):
@@ -128,12 +79,12 @@ def main(argv: list[str] | None = None) -> int:
                       Path(args.scene_dir) if args.scene_dir else tmp / "scene")
     load_s = time.perf_counter() - t0
     t_app = time.perf_counter()
-    app = ViewerApp(src, ViewerOptions(port=_free_port(), output_dir=tmp / "out", preview_width=args.preview_width,
+    app = ViewerApp(src, ViewerOptions(port=free_port(), output_dir=tmp / "out", preview_width=args.preview_width,
                                        full_width=args.render_width, quiet=True))
     app.g_splats.value = not args.no_splats
     if args.no_points:
         app.g_points.value = False
-    devtools_port = _free_port()
+    devtools_port = free_port()
     proc = subprocess.Popen([chromium, "--headless", "--no-sandbox", *GL_FLAGS, "--disable-background-networking",
                              "--disable-component-update", "--disable-sync", "--no-first-run",
                              f"--user-data-dir={tmp / 'profile'}",

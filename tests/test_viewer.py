@@ -3,7 +3,6 @@ the live renderer, the local-only default, and one end-to-end run in headless Ch
 
 from __future__ import annotations
 
-import base64
 import json
 import math
 import shutil
@@ -11,7 +10,6 @@ import socket
 import subprocess
 import threading
 import time
-import urllib.request
 import warnings
 from pathlib import Path
 
@@ -30,6 +28,7 @@ from pipelines.render.trajectories import (
     look_at_w2c,
     read_camera_path,
 )
+from pipelines.viewer.headless import DevTools, free_port
 from pipelines.viewer.live import LiveRenderer, RenderCancelled, view_size
 from pipelines.viewer.overlay import SupportReading, tint
 from pipelines.viewer.path_editor import PathModel
@@ -637,59 +636,6 @@ def _listening_address(port: int) -> set[str]:
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _DevTools:
-    """The few Chrome DevTools Protocol calls the test needs, over websockets (viser's own dependency)."""
-
-    def __init__(self, port: int, timeout: float = 20.0):
-        from websockets.sync.client import connect
-
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2).read())
-                page = next(p for p in pages if p.get("type") == "page")
-                break
-            except (OSError, StopIteration, ValueError):
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
-        self.ws = connect(page["webSocketDebuggerUrl"], max_size=64 * 2**20, open_timeout=10)
-        self.next_id = 0
-
-    def call(self, method: str, **params):
-        self.next_id += 1
-        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
-        while True:
-            msg = json.loads(self.ws.recv(timeout=30))
-            if msg.get("id") == self.next_id:
-                if "error" in msg:
-                    raise RuntimeError(msg["error"])
-                return msg["result"]
-
-    def js(self, expression: str):
-        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
-
-    def click(self, text: str) -> bool:
-        return self.js("(() => { const b = [...document.querySelectorAll('button')].find("
-                       f"b => b.innerText.trim().startsWith({json.dumps(text)})); if (!b) return false; "
-                       "b.click(); return true; })()")
-
-    def screenshot(self) -> np.ndarray:
-        import cv2
-
-        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
-        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-
-    def close(self):
-        self.ws.close()
-
-
 def _wait(predicate, timeout: float, what: str):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -706,10 +652,10 @@ def _wait(predicate, timeout: float, what: str):
 def test_viewer_in_headless_chromium(source, tmp_path):
     from pipelines.viewer.app import ViewerApp, ViewerOptions, w2c_from_camera
 
-    app = ViewerApp(source, ViewerOptions(port=_free_port(), output_dir=tmp_path / "out", preview_width=32,
+    app = ViewerApp(source, ViewerOptions(port=free_port(), output_dir=tmp_path / "out", preview_width=32,
                                           full_width=48, settle_s=0.05, quiet=True))
     assert _listening_address(app.port) <= {"127.0.0.1"} and "127.0.0.1" in _listening_address(app.port)
-    devtools_port = _free_port()
+    devtools_port = free_port()
     proc = subprocess.Popen([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                              "--disable-component-update", "--disable-sync", "--no-first-run",
                              "--enable-unsafe-swiftshader", f"--user-data-dir={tmp_path / 'profile'}",
@@ -717,7 +663,7 @@ def test_viewer_in_headless_chromium(source, tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     tab = None
     try:
-        tab = _DevTools(devtools_port)
+        tab = DevTools(devtools_port, timeout=20.0, reply_timeout=30.0)
         # the page loads, its canvas and controls are there, and the browser's camera gets a render
         _wait(lambda: tab.js("document.querySelectorAll('canvas').length") or 0, 20, "the canvas")
         _wait(lambda: tab.js("document.body.innerText.includes('Render fly-through')"), 20, "the controls")
