@@ -134,10 +134,8 @@ class RefineConfig:
         hypotheses: D, log-depth offsets per round (odd, so δ = 0 is one of them).
         log_range: the first round's offsets span ``[−log_range, log_range]`` (0.3: ×0.74 … ×1.35).
         rounds: sweeps, each round the last result with a range of two hypothesis steps and half the hypotheses.
-        cost: ``"patch"``: a fronto-parallel patch at each cell centre (the point itself) at the hypothesis depth;
-            ``"window"``: every pixel at the backbone's depth times the hypothesis' e^δ, NCC over windows, averaged
-            per cell.
-        patch: NCC window side in pixels (odd); patch_step: pixels between a patch's samples (``"patch"``).
+        patch: side in samples (odd) of the fronto-parallel patch at each cell centre; patch_step: pixels between
+            its samples.
         supports: photos compared per context view (the nearest by camera centre).
         best_of: supports averaged per hypothesis (the best ones: occlusion-robust).
         prior_weight: cost of δ = ``log_range`` under the prior (quadratic in δ).
@@ -155,7 +153,6 @@ class RefineConfig:
     hypotheses: int = 17
     log_range: float = 0.3
     rounds: int = 2
-    cost: Literal["patch", "window"] = "patch"
     patch: int = 7
     patch_step: float = 1.0
     supports: int = 4
@@ -173,8 +170,6 @@ class RefineConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.hypotheses, int) and self.hypotheses >= 3 and self.hypotheses % 2 == 1):
             raise PointWeaveError(f"refine hypotheses must be an odd integer >= 3, got {self.hypotheses!r}")
-        if self.cost not in ("patch", "window"):
-            raise PointWeaveError(f"refine cost must be 'patch' or 'window', got {self.cost!r}")
         if not (self.patch_step > 0 and math.isfinite(self.patch_step)):
             raise PointWeaveError(f"refine patch_step must be a positive number, got {self.patch_step!r}")
         if not (isinstance(self.patch, int) and self.patch >= 1 and self.patch % 2 == 1):

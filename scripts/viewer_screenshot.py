@@ -22,20 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipelines.viewer.headless import DevTools, free_port
+from pipelines.viewer.headless import DevTools, free_port, wait_for
 
 # WebGL through ANGLE on SwiftShader (software); POINTWEAVE_GL_FLAGS overrides, e.g. "--disable-gpu"
 GL_FLAGS = os.environ.get("POINTWEAVE_GL_FLAGS", "--use-angle=swiftshader --enable-unsafe-swiftshader").split()
-
-
-def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 def save_jpeg(image: np.ndarray, path: Path, max_kb: float) -> int:
@@ -97,17 +87,17 @@ def main(argv: list[str] | None = None) -> int:
         warm_s = time.perf_counter() - t_app
         t_nav = time.perf_counter()
         tab.call("Page.navigate", url=app.url)
-        _wait(lambda: len(app.loops) > 0, args.timeout, "a client")
+        wait_for(lambda: len(app.loops) > 0, args.timeout, "a client")
         t_client = time.perf_counter()
         cid = next(iter(app.loops))
-        _wait(lambda: "preview" in app.last.get(cid, {}), args.timeout, "the first preview")
+        wait_for(lambda: "preview" in app.last.get(cid, {}), args.timeout, "the first preview")
         t_preview = time.perf_counter()
-        _wait(lambda: "full" in app.last.get(cid, {}), args.timeout, "the first refined render")
+        wait_for(lambda: "full" in app.last.get(cid, {}), args.timeout, "the first refined render")
         t_full = time.perf_counter()
         state = app.last[cid]
         latest = state["latest"]
         time.sleep(1.5)  # the page draws the last background image and the splats
-        _wait(lambda: tab.js("document.body.innerText.includes(\"photos' support\")"), 20, "the support line")
+        wait_for(lambda: tab.js("document.body.innerText.includes(\"photos' support\")"), 20, "the support line")
         text = tab.js("document.body.innerText") or ""
         support_line = next((line for line in text.splitlines() if "capture spacings" in line), "")
         shot = tab.screenshot()

@@ -28,7 +28,7 @@ from pipelines.render.trajectories import (
     look_at_w2c,
     read_camera_path,
 )
-from pipelines.viewer.headless import DevTools, free_port
+from pipelines.viewer.headless import DevTools, free_port, wait_for
 from pipelines.viewer.live import LiveRenderer, RenderCancelled, view_size
 from pipelines.viewer.overlay import SupportReading, tint
 from pipelines.viewer.path_editor import PathModel
@@ -637,13 +637,10 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}")
+    try:
+        return wait_for(predicate, timeout, what, poll=0.05)
+    except TimeoutError as err:
+        pytest.fail(str(err))
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ import urllib.request
 
 import numpy as np
 
-__all__ = ["free_port", "DevTools"]
+__all__ = ["free_port", "wait_for", "DevTools"]
 
 
 def free_port() -> int:
@@ -19,6 +19,17 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
+    """``predicate()``'s first truthy value, polled every ``poll`` s; TimeoutError naming ``what`` after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 class DevTools:

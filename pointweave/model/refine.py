@@ -87,77 +87,13 @@ def _gray(images: Tensor) -> Tensor:
     return (images * weights).sum(-3, keepdim=True)
 
 
-def _box(x: Tensor, size: int) -> Tensor:
-    """Mean over ``size × size`` windows (replicated border) of ``x`` ``(N, H, W)``.
-
-    Running sums (a difference of cumulative sums per axis): torch's CPU ``avg_pool2d`` took half of a
-    refinement's time; this is the same mean to float32 rounding at a few operations a pixel."""
-    r = size // 2
-    if r == 0:
-        return x
-    padded = F.pad(x[:, None], (r, r, r, r), mode="replicate")[:, 0]
-    zeros_w = padded.new_zeros(*padded.shape[:-1], 1)
-    cw = torch.cat([zeros_w, padded.cumsum(-1)], dim=-1)
-    rows = cw[..., size:] - cw[..., :-size]  # (N, H + 2r, W)
-    zeros_h = rows.new_zeros(rows.shape[0], 1, rows.shape[-1])
-    ch = torch.cat([zeros_h, rows.cumsum(-2)], dim=-2)
-    return (ch[:, size:] - ch[:, :-size]) / (size * size)
-
-
-def _photo_cost(ref_gray: Tensor, depth: Tensor, K_ref: Tensor, c2w_ref: Tensor, sup_gray: Tensor, K_sup: Tensor,
-                w2c_sup: Tensor, cfg: RefineConfig, stride: int) -> tuple[Tensor, Tensor]:
-    """``1 − NCC`` per grid cell and hypothesis against each support, and the cells' texture.
-
-    ``ref_gray`` ``(1, H, W)``; ``depth`` ``(D, H, W)`` per-pixel hypotheses (the predicted depth times e^δ);
-    ``sup_gray`` ``(S, 1, H, W)``. Each support is warped into the reference view at every hypothesis and
-    compared by NCC over ``patch × patch`` windows, then the per-pixel costs are averaged per cell.
-    Returns ``cost`` ``(S, D, h, w)`` (NaN where the support sees under half of the cell) and
-    ``texture`` ``(h, w)`` (the reference's window standard deviation, averaged per cell).
-    """
-    D, H, W = depth.shape
-    size = cfg.patch
-    ref = ref_gray[0]
-    ref_mean = _box(ref[None], size)[0]
-    ref_var = (_box((ref * ref)[None], size)[0] - ref_mean ** 2).clamp_min(0)
-    ref_std = ref_var.sqrt()
-    ys, xs = torch.meshgrid(torch.arange(H, device=depth.device, dtype=torch.float32) + 0.5,
-                            torch.arange(W, device=depth.device, dtype=torch.float32) + 0.5, indexing="ij")
-    homog = torch.stack([xs, ys, torch.ones_like(xs)], dim=-1)  # (H, W, 3)
-    rays_cam = homog @ torch.linalg.inv(K_ref).T  # z = 1
-    costs = []
-    for s in range(sup_gray.shape[0]):
-        rel = w2c_sup[s] @ c2w_ref  # reference camera -> support camera
-        R, t = rel[:3, :3], rel[:3, 3]
-        rot = rays_cam @ R.T  # (H, W, 3)
-        cam = depth[..., None] * rot + t  # (D, H, W, 3)
-        z = cam[..., 2]
-        front = z > 1e-6
-        zs = torch.where(front, z, torch.ones_like(z))
-        uvh = cam @ K_sup[s].T
-        u, v = uvh[..., 0] / zs, uvh[..., 1] / zs
-        inside = front & (u >= 0) & (u <= W) & (v >= 0) & (v <= H)
-        grid = torch.stack([2 * u / W - 1, 2 * v / H - 1], dim=-1)
-        grid = torch.nan_to_num(grid, nan=-2.0, posinf=-2.0, neginf=-2.0).clamp(-2, 2)
-        warped = F.grid_sample(sup_gray[s][None].expand(D, -1, -1, -1), grid, mode="bilinear",
-                               padding_mode="border", align_corners=False)[:, 0]  # (D, H, W)
-        w_mean = _box(warped, size)
-        w_var = (_box(warped * warped, size) - w_mean ** 2).clamp_min(0)
-        cov = _box(warped * ref, size) - w_mean * ref_mean
-        ncc = cov / (w_var.sqrt() * ref_std + 1e-4)
-        cost = (1 - ncc).clamp(0, 2)
-        seen = F.avg_pool2d(inside.float()[:, None], stride)[:, 0]
-        cell = F.avg_pool2d((cost * inside)[:, None], stride)[:, 0] / seen.clamp_min(1e-6)
-        costs.append(torch.where(seen >= 0.5, cell, torch.full_like(cell, float("nan"))))
-    return torch.stack(costs), F.avg_pool2d(ref_std[None, None], stride)[0, 0]
-
-
 def _patch_cost(ref_gray: Tensor, depth_cell: Tensor, K_ref: Tensor, c2w_ref: Tensor, sup_gray: Tensor,
-                K_sup: Tensor, w2c_sup: Tensor, cfg: RefineConfig, stride: int) -> tuple[Tensor, Tensor]:
+                K_sup: Tensor, w2c_sup: Tensor, cfg: RefineConfig, stride: int) -> Tensor:
     """``1 − NCC`` per grid cell and hypothesis of a fronto-parallel patch at the cell centre (the point itself).
 
     ``depth_cell`` ``(D, h, w)`` hypotheses at the cell centres; the ``patch × patch`` pixels round each centre
     (``cfg.patch_step`` apart) are put at the centre's depth and warped into each support.
-    Returns ``cost`` ``(S, D, h, w)`` (NaN where the support does not see the centre) and ``texture`` ``(h, w)``.
+    Returns ``cost`` ``(S, D, h, w)`` (NaN where the support does not see the centre).
     """
     D, h, w = depth_cell.shape
     device = depth_cell.device
@@ -204,7 +140,7 @@ def _patch_cost(ref_gray: Tensor, depth_cell: Tensor, K_ref: Tensor, c2w_ref: Te
             cost = cost + cfg.color_weight * (shift / cfg.color_scale).clamp(max=1.0)
         cost = torch.where(seen, cost, torch.full_like(ncc, float("nan")))
         costs.append(cost.T.reshape(D, h, w))
-    return torch.stack(costs), ref_std.view(h, w)
+    return torch.stack(costs)
 
 
 def _best_of(costs: Tensor, k: int) -> Tensor:
@@ -234,29 +170,19 @@ def _edge_aware_smooth(cost: Tensor, colors: Tensor, passes: int, sigma: float) 
     return cost
 
 
-def _sweep_view(ref_img: Tensor, ref_cam: Cameras, depth_full: Tensor, delta0: Tensor, sfm_delta: Tensor,
+def _sweep_view(ref_img: Tensor, ref_cam: Cameras, z0: Tensor, delta0: Tensor, sfm_delta: Tensor,
                 sup_img: Tensor, sup_cam: Cameras, stride: int, cfg: RefineConfig,
                 span: float, count: int) -> tuple[Tensor, Tensor]:
-    """One round for one context view: ``depth_full`` ``(H, W)`` predicted depth, ``delta0`` ``(h, w)`` the round's
-    centre, ``sfm_delta`` ``(h, w)`` (NaN where no SfM point). Returns δ ``(h, w)`` and moved ``(h, w)``."""
-    h, w = delta0.shape
-    H, W = depth_full.shape
+    """One round of ``count`` hypotheses for one context view: ``z0`` ``(h, w)`` the predicted depth at the cell
+    centres, ``delta0`` ``(h, w)`` the round's centre, ``sfm_delta`` ``(h, w)`` (NaN where no SfM point).
+    Returns δ ``(h, w)`` and moved ``(h, w)``."""
     D = count  # odd: the middle one is the round's centre
     steps = torch.linspace(-span, span, D, device=delta0.device)
     delta = delta0[None] + steps[:, None, None]  # (D, h, w)
     c2w = c2w_from_w2c(ref_cam.w2c.float())
-    if cfg.cost == "patch":
-        z_cell = F.avg_pool2d(depth_full.clamp_min(1e-12).log()[None, None], stride)[0].exp()  # (1, h, w)
-        costs, texture = _patch_cost(_gray(ref_img.float()), z_cell * torch.exp(delta), ref_cam.K.float(), c2w,
-                                     _gray(sup_img.float()), sup_cam.K.float(), sup_cam.w2c.float(), cfg, stride)
-    else:
-        delta_full = F.interpolate(delta[:, None], size=(H, W), mode="nearest")[:, 0]
-        costs, texture = _photo_cost(_gray(ref_img.float()), depth_full[None] * torch.exp(delta_full),
-                                     ref_cam.K.float(), c2w, _gray(sup_img.float()), sup_cam.K.float(),
-                                     sup_cam.w2c.float(), cfg, stride)
+    costs = _patch_cost(_gray(ref_img.float()), z0[None] * torch.exp(delta), ref_cam.K.float(), c2w,
+                        _gray(sup_img.float()), sup_cam.K.float(), sup_cam.w2c.float(), cfg, stride)
     photo = _best_of(costs, cfg.best_of)  # (D, h, w)
-    if cfg.cost == "window":
-        photo = torch.where((texture < cfg.min_texture)[None], torch.ones_like(photo), photo)
     total = photo + cfg.prior_weight * (delta / cfg.log_range) ** 2
     has_sfm = torch.isfinite(sfm_delta)[None]
     anchor = torch.clamp(((delta - torch.nan_to_num(sfm_delta)[None]) / max(cfg.sfm_sigma, 1e-6)) ** 2, max=4.0)
@@ -341,7 +267,6 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
             sel = nearest_supports(centers[b, v], axes[b, v], centers[b], axes[b], cfg.supports)
             if sel.numel() == 0:
                 continue
-            depth_full = points.depths[b, v].float()
             sfm_delta = torch.full_like(z0, float("nan"))
             if sparse_depth is not None:
                 sp = sparse_depth[b, v].float().to(points.device)
@@ -356,7 +281,7 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
             moved = torch.zeros_like(z0, dtype=torch.bool)
             count = cfg.hypotheses
             for _ in range(cfg.rounds):
-                delta, moved_round = _sweep_view(images[b, v], ref_cam, depth_full, delta, sfm_delta,
+                delta, moved_round = _sweep_view(images[b, v], ref_cam, z0, delta, sfm_delta,
                                                  pool_images[b, sel], sup_cam, stride, cfg, span, count)
                 moved |= moved_round
                 span = 2 * span / (count - 1)
