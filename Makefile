@@ -29,10 +29,10 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	PY=$(BIN)/python bash scripts/make_demo.sh
-	$(BIN)/python -m pytest -q tests/test_flythrough_demo.py
+	$(BIN)/python -m pytest -q tests/render/test_demo.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check pointweave ingest synth pipelines tests scripts
+	$(BIN)/ruff check pointweave ingest synth pipelines tests scripts benchmarks examples
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -12,12 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import pycolmap
 
-__all__ = ["PoseAccuracy", "pose_accuracy", "rotation_angle_deg", "centers_from_w2c"]
+from pointweave import poses
 
-
-def centers_from_w2c(w2c: np.ndarray) -> np.ndarray:
-    """``(N, 4, 4)`` -> ``(N, 3)`` camera centres ``-R^T t``."""
-    return -np.einsum("nji,nj->ni", w2c[:, :3, :3], w2c[:, :3, 3])
+__all__ = ["PoseAccuracy", "pose_accuracy", "rotation_angle_deg"]
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
@@ -51,8 +48,8 @@ class PoseAccuracy:
 
 def pose_accuracy(w2c_est: np.ndarray, w2c_true: np.ndarray) -> PoseAccuracy:
     """Compare ``(N, 4, 4)`` estimated and true world-to-camera matrices of the same N views."""
-    c_est = centers_from_w2c(w2c_est)
-    c_true = centers_from_w2c(w2c_true)
+    c_est = poses.centres(w2c_est)
+    c_true = poses.centres(w2c_true)
     sim = pycolmap.estimate_sim3d(c_est, c_true)
     if sim is None:
         raise ValueError("could not align the camera centres (fewer than 3 distinct centres?)")

@@ -24,8 +24,10 @@ from pointweave.atomic import check_output
 from .colmap_features import DatabaseFeatures, read_features, repair_features
 from .errors import IngestError
 from .names import natural_sorted
-from .photos import SfMConfig, _match, _Prepared, choose_matching, finish_sfm, map_with_retries
+from .photos import SfMConfig, finish_sfm
 from .report import IngestReport
+from .sfm import _match, choose_matching, map_with_retries
+from .sfm_prepare import _Prepared
 from .signals import restore_signal_handlers
 
 __all__ = ["database_images", "map_database"]

@@ -5,7 +5,7 @@
 Here JPEGs use libjpeg's DCT scaling (``PIL.Image.draft``: the smallest power-of-two reduction that
 still covers the target size), 8-bit images stay uint8 until they are small, and only then is the
 EXIF orientation applied and the exact target size reached with area interpolation. Deep images
-(16-bit, float) keep the full-precision loader. Peak memory: ``scripts/bench_huge_photos.py``.
+(16-bit, float) keep the full-precision loader. Peak memory: ``benchmarks/bench_huge_photos.py``.
 """
 
 from __future__ import annotations

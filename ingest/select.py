@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from pointweave import poses
 from pointweave.scene import Scene
 from pointweave.views import prepare_views
 
@@ -24,26 +25,26 @@ _OVERLAP_FLOOR = 0.05  # keeps views with no measured overlap selectable as a la
 _DIRECTION_WEIGHT = 0.5  # how far (in scene extents) a 90° turn counts, for rotation-only captures
 
 
-def _centers_axes(w2c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    R, t = w2c[:, :3, :3], w2c[:, :3, 3]
-    return -np.einsum("nji,nj->ni", R, t), R[:, 2, :]
+def _centres_axes(w2c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres ``(N, 3)`` and optical axes ``(N, 3)`` (the w2c rotation's third row)."""
+    return poses.centres(w2c), w2c[:, 2, :3]
 
 
-def _fallback_depth(centers: np.ndarray, axes: np.ndarray) -> np.ndarray:
+def _fallback_depth(centres: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """Per-view depth of the point nearest to all optical axes (object captures), else the
     cameras' median spacing times 2 (forward-facing captures, where the axes barely meet)."""
     A = np.zeros((3, 3))
     b = np.zeros(3)
-    for c, d in zip(centers, axes, strict=True):
+    for c, d in zip(centres, axes, strict=True):
         P = np.eye(3) - np.outer(d, d)
         A += P
         b += P @ c
     eig = np.linalg.eigvalsh(A)
-    spacing = np.median(np.linalg.norm(centers[:, None] - centers[None], axis=-1)) if len(centers) > 1 else 1.0
-    fallback = np.full(len(centers), 2.0 * max(spacing, 1e-6))
-    if eig[0] > 0.05 * len(centers):
+    spacing = np.median(np.linalg.norm(centres[:, None] - centres[None], axis=-1)) if len(centres) > 1 else 1.0
+    fallback = np.full(len(centres), 2.0 * max(spacing, 1e-6))
+    if eig[0] > 0.05 * len(centres):
         focus = np.linalg.solve(A, b)
-        depth = np.einsum("ni,ni->n", focus - centers, axes)
+        depth = np.einsum("ni,ni->n", focus - centres, axes)
         return np.where(depth > 0, depth, fallback)
     return fallback
 
@@ -54,8 +55,8 @@ def overlap_matrix(scene: Scene, grid: int = 12) -> np.ndarray:
     times the cosine between the viewing directions (0 beyond 90°)."""
     w2c = scene.w2c_array()
     K = scene.K_array()
-    centers, axes = _centers_axes(w2c)
-    fallback = _fallback_depth(centers, axes)
+    centres, axes = _centres_axes(w2c)
+    fallback = _fallback_depth(centres, axes)
     n = len(scene)
     frac = np.eye(n)
     for i, view in enumerate(scene.views):
@@ -103,9 +104,9 @@ def select_context(scene: Scene, num_views: int, overlap: np.ndarray | None = No
     if n == num_views:
         return list(range(n))
     overlap = overlap_matrix(scene) if overlap is None else overlap
-    centers, axes = _centers_axes(scene.w2c_array())
-    extent = float(np.max(np.linalg.norm(centers[:, None] - centers[None], axis=-1))) or 1.0
-    dist = (np.linalg.norm(centers[:, None] - centers[None], axis=-1) / extent
+    centres, axes = _centres_axes(scene.w2c_array())
+    extent = float(np.max(np.linalg.norm(centres[:, None] - centres[None], axis=-1))) or 1.0
+    dist = (np.linalg.norm(centres[:, None] - centres[None], axis=-1) / extent
             + _DIRECTION_WEIGHT * (1.0 - np.clip(axes @ axes.T, -1.0, 1.0)))
     off_diag = overlap - np.eye(n)
     chosen = [int(np.argmax(off_diag.sum(axis=1)))]

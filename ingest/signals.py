@@ -28,12 +28,15 @@ def restore_signal_handlers() -> None:
 
 # SIGTERM/SIGINT are held (blocked, not lost) while pycolmap loads: between glog installing its handler
 # and the line below putting Python's back, a SIGTERM printed glog's native stack trace and exited -15
-# (1 of 5 SIGTERMs sent 5 % into an ingest, tests/test_ingest_interrupt.py). Unblocked, a held signal
+# (1 of 5 SIGTERMs sent 5 % into an ingest, tests/ingest/test_ingest_sigterm.py). Unblocked, a held signal
 # reaches Python's handler. Threads pycolmap starts meanwhile keep them blocked, so signals go to the
 # main thread.
 _main = threading.current_thread() is threading.main_thread()
 _held = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if _main else None
 try:
+    # Pillow before pycolmap: pycolmap's wheel carries its own zlib, and with it loaded first Pillow's PNG
+    # writer frees a zlib stream with the other copy's deflateEnd and aborts ("free(): invalid pointer")
+    import PIL.Image  # noqa: F401, E402
     import pycolmap  # noqa: F401, E402  (imported here, once, so the signal handlers can be put back)
 finally:
     restore_signal_handlers()

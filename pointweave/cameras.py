@@ -9,7 +9,9 @@ Conventions (converted to at the edge, in ``ingest/``, and nowhere else):
   (row i, column j) is ``(j + 0.5, i + 0.5)``.
 - Depth is z-depth in the camera frame, not the length along the ray.
 
-Every function broadcasts over any leading batch shape ``...``.
+Every function broadcasts over any leading batch shape ``...`` (except :func:`look_at_w2c`, one
+camera). This is the torch pose module; the numpy one (paths, capture statistics) is
+:mod:`pointweave.poses`.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ from torch import Tensor
 __all__ = [
     "Cameras",
     "c2w_from_w2c",
-    "camera_centers",
+    "camera_centres",
     "crop_intrinsics",
+    "look_at_w2c",
     "pixel_grid",
     "project",
     "rays",
@@ -46,11 +49,34 @@ def c2w_from_w2c(w2c: Tensor) -> Tensor:
     return KL.inverse_transformation(flat).reshape(*batch_shape, 4, 4)
 
 
-def camera_centers(w2c: Tensor) -> Tensor:
+def camera_centres(w2c: Tensor) -> Tensor:
     """Camera centres in world coordinates, ``(..., 4, 4) -> (..., 3)``: ``C = -R^T t``."""
     R = w2c[..., :3, :3]
     t = w2c[..., :3, 3]
     return -(R.transpose(-1, -2) @ t.unsqueeze(-1)).squeeze(-1)
+
+
+def look_at_w2c(eye: Tensor, target: Tensor, up: Tensor | None = None) -> Tensor:
+    """OpenCV world-to-camera ``(4, 4)`` float64 of one camera at ``eye`` ``(3,)`` looking at ``target`` ``(3,)``.
+
+    ``up`` ``(3,)`` is the world direction that points up in the image (default ``-y``, OpenCV's up
+    when the world is a camera frame).
+    """
+    eye = eye.double()
+    target = target.double()
+    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64) if up is None else up.double()
+    z = target - eye
+    z = z / z.norm()
+    x = torch.linalg.cross(z, up)  # right = forward × up   (y down, so up = −y)
+    if x.norm() < 1e-9:
+        x = torch.linalg.cross(z, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    x = x / x.norm()
+    y = torch.linalg.cross(z, x)
+    R = torch.stack([x, y, z])  # rows: camera axes in world
+    w2c = torch.eye(4, dtype=torch.float64)
+    w2c[:3, :3] = R
+    w2c[:3, 3] = -R @ eye
+    return w2c
 
 
 def relative_pose(w2c_from: Tensor, w2c_to: Tensor) -> Tensor:
@@ -194,8 +220,9 @@ class Cameras:
         return c2w_from_w2c(self.w2c)
 
     @property
-    def centers(self) -> Tensor:
-        return camera_centers(self.w2c)
+    def centres(self) -> Tensor:
+        """Camera centres ``(..., 3)`` in world coordinates."""
+        return camera_centres(self.w2c)
 
     def __getitem__(self, index) -> Cameras:
         return Cameras(self.K[index], self.w2c[index], self.height, self.width)

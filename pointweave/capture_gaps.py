@@ -33,7 +33,7 @@ __all__ = ["WELL_RENDERED_GAP_DEG", "CaptureGaps", "angle_matrix", "capture_gaps
            "pair_angle", "photos_to_split", "scene_depths", "spanning_gaps"]
 
 # The widest angle between two context views at which the shipped model still renders the view between
-# them well; measured with scripts/angle_curve.py (the curve and the choice: docs/capture_gaps.md).
+# them well; measured with benchmarks/angle_curve.py (the curve and the choice: docs/capture_gaps.md).
 WELL_RENDERED_GAP_DEG = 15.0
 
 # Relative slack on "wider than the threshold", so a gap split into exact threshold-wide steps does not

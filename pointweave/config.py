@@ -18,7 +18,8 @@ __all__ = ["BackboneConfig", "AttentionConfig", "DecoderConfig", "ModelConfig", 
 
 @dataclass(frozen=True)
 class BackboneConfig:
-    """DepthSplat-style multi-view depth network (anchors.md §3), trained from scratch.
+    """DepthSplat-style multi-view depth network (UniMatch CNN, Swin-style transformer, plane-sweep cost
+    volume), trained from scratch.
 
     Attributes:
         cnn_channels: widths of the UniMatch-style CNN stages (1/2, 1/2, 1/4 resolution).
@@ -34,7 +35,7 @@ class BackboneConfig:
         regressor_levels: resolution levels of that U-Net (attention across views at the lowest).
         upsampler_channels: width of the DPT-style upsampler to full-resolution depth.
         point_feature_hidden: hidden width of the head producing each point's feature q_j.
-        sparse_depth_input: take the SfM points each view observes as an extra input (issue #17):
+        sparse_depth_input: take the SfM points each view observes as an extra input:
             per stride-4 cell a soft one-hot over the D candidates at the nearest point's τ, plus
             a presence mask, added to the regressor's features and to the depth logits by two
             zero-initialised convolutions (so without points, or before training, the network
@@ -85,7 +86,7 @@ class AttentionConfig:
 
 @dataclass(frozen=True)
 class DecoderConfig:
-    """φ_Z, φ_W (eq. 3) and the NAFNet-style U-Net decoder (anchors.md §7)."""
+    """φ_Z, φ_W (eq. 3) and the NAFNet-style U-Net decoder."""
 
     width: int = 96
     enc_blocks: tuple[int, ...] = (1, 1, 2)
@@ -94,7 +95,7 @@ class DecoderConfig:
     occlusion_clip: float = 5.0  # |log-depth difference| is clamped to this
     # Retrieval validity as a ramp over this fraction of the context image's shorter side, fading colour,
     # validity and occlusion to zero at the image border (0: the paper's hard inside/outside step, which
-    # the decoder draws as a seam where a context view's footprint ends; issue #17).
+    # the decoder draws as a seam where a context view's footprint ends).
     validity_ramp: float = 0.0
 
 
@@ -143,7 +144,7 @@ _LEGACY_CHUNKS = {"render_chunk": DEFAULT_CHUNK["cpu"], "render_chunk_gpu": DEFA
 def config_from_dict(data: dict) -> tuple[ModelConfig, RenderOptions]:
     """A stored model config -> (:class:`ModelConfig`, the :class:`RenderOptions` it implied).
 
-    The one place older configs are mapped: until issue 15 the config carried render options too
+    The one place older configs are mapped: older configs carried render options too
     (``knn_k_min``, ``point_budget``, ``render_chunk``, ``render_chunk_gpu``). They become the
     returned options (``k_min``, ``point_budget``; the chunks only when they differ from
     :data:`~pointweave.options.DEFAULT_CHUNK`, as the CPU chunk); a config without them gives

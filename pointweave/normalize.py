@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .cameras import camera_centers
+from .cameras import camera_centres
 from .errors import DegenerateCamerasError
 
 CAMERA_SCALE_MULTIPLIER = 1.35
@@ -127,9 +127,9 @@ def normalize_poses(
         raise ValueError(f"w2c_context must be (V, 4, 4), got {tuple(w2c_context.shape)}")
     dtype = w2c_context.dtype
     work = w2c_context.to(torch.float64)
-    centers = camera_centers(work)
+    centers = camera_centres(work)
     all_centers = centers if w2c_targets is None else torch.cat(
-        [centers, camera_centers(w2c_targets.to(torch.float64))])
+        [centers, camera_centres(w2c_targets.to(torch.float64))])
     V = work.shape[0]
     names = names or [f"view {i}" for i in range(len(all_centers))]
 

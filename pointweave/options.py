@@ -15,24 +15,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 
 from .errors import PointWeaveError
 
 __all__ = ["PointBudget", "RefineConfig", "REFINE_LEVELS", "RefineLevel", "AgreementConfig", "RenderOptions",
-           "RenderPlan", "KNN_BACKENDS", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
+           "RenderPlan", "KnnBackend", "KNN_BACKENDS", "DecoderPrecision", "DECODER_PRECISIONS", "DEFAULT_CHUNK",
            "FUSED_CPU_CHUNK", "MIN_CHUNK"]
 
-KNN_BACKENDS = ("auto", "kdtree", "torch")
-DECODER_PRECISIONS = ("float32", "bfloat16")
+#: How ``render`` finds each ray's candidate points: ``auto`` (cKDTree on CPU, torch on GPU), ``kdtree``, ``torch``.
+KnnBackend = Literal["auto", "kdtree", "torch"]
+KNN_BACKENDS: tuple[str, ...] = get_args(KnnBackend)
+#: The decoder's arithmetic: ``float32``, or ``bfloat16`` autocast.
+DecoderPrecision = Literal["float32", "bfloat16"]
+DECODER_PRECISIONS: tuple[str, ...] = get_args(DecoderPrecision)
 #: Target pixels per chunk of the per-pixel stages by device type: 2048 keeps the per-pair tensors in
-#: cache on a CPU (25 % faster than 8192 at 256², K = 20); on CUDA fewer, larger kernels pay.
+#: cache on a CPU; on CUDA fewer, larger kernels pay.
 DEFAULT_CHUNK = {"cpu": 2048, "cuda": 65536}
 #: ... except where the fused CPU kernel runs (inference): it makes no per-pair tensors, so larger chunks only
-#: save per-call overhead (templeRing 256², K = 20, 1 thread, side by side: 2048 344 ms a frame, 8192 341,
-#: 16384 335; the attention 117 -> 104 ms). Same pixels bit for bit.
+#: save per-call overhead. Same pixels bit for bit.
 FUSED_CPU_CHUNK = 16384
 MIN_CHUNK = 16  # fewer rows and BLAS takes other code paths, so the result would depend on the chunking
 BUDGET_MODES = ("off", "merge", "confidence", "merge+confidence")
@@ -222,56 +225,47 @@ def _is_int(value) -> bool:
 
 @dataclass(frozen=True)
 class RenderOptions:
-    """What ``encode``/``render`` may be asked to do differently; ``None`` = the model's default.
-
-    Attributes:
-        K: candidates per ray (≥ 1). None: the K the model was trained at (``cfg.knn_k``, 20). Any K
-            works at render time: the entropy cue is rescaled to the trained K (see ``Cues``).
-        k_min: adaptive K per pixel (issue #7). None or 0, or k_min ≥ K: every pixel attends over K
-            candidates, as the paper does. Otherwise a pixel attends over the candidates that project
-            within ``k_radius`` context-grid cells of it (``k_radius · stride`` pixels, scaled by the
-            target/context focal ratio), rounded up to a multiple of ``k_min`` and clamped to
-            [k_min, K]: where the point budget thinned the points (flat regions), fewer candidates
-            fall in that radius, and the attention, the render's largest cost, shrinks with them.
-        k_radius: the adaptive-K radius in context lifting-grid cells (> 0); 1.8 holds ≈ 20 points of
-            two views at the full stride-4 density (2 · π · 1.8² ≈ 20).
-        point_budget: the budget ``encode`` applies (None: the preset's, ``presets.POINT_BUDGETS``).
-        chunk: target pixels per chunk of the per-pixel stages (≥ 16; None: :data:`DEFAULT_CHUNK` for
-            the points' device, :data:`FUSED_CPU_CHUNK` where the fused CPU kernel runs). The result does
-            not depend on it, bit for bit.
-        knn_backend: ``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``.
-        retrieval: False switches context retrieval off (the paper's Table 6b ablation): W is all
-            zeros, so the decoder sees only the point features and cues.
-        decoder_precision: ``"float32"`` (default) or ``"bfloat16"``: the decoder's matrix products and
-            convolutions in bfloat16 (autocast; normalizations stay float32), about 0.002 of colour
-            RMS from float32. Meant for GPUs and CPUs with native bfloat16. On this project's AMX CPU
-            (``pointweave bench --decoder-precisions float32 bfloat16``, 1 thread) it pays only for a
-            wide decoder: the ``paper`` preset renders 256², K = 20 about 14 % faster (1396 -> 1210
-            ms), the narrow ``cpu`` one as fast or slower (505 -> 553 ms).
-        refine: depth refinement at encode time against the support photos ``encode`` is given (the scene's other
-            photos; :mod:`pointweave.model.refine`): a level name (``"off"``: the feed-forward points exactly,
-            ``"fast"``, ``"full"``) or a :class:`~pointweave.model.refine.RefineConfig`.
-        agreement: the cross-view agreement filter at encode time (:mod:`pointweave.model.agreement`): an
-            :class:`~pointweave.model.agreement.AgreementConfig`, or None: every point is kept.
-        decoder_border: pixels of edge-replicated decoder input added round the frame and cropped off
-            again (0: none), so the decoder's zero padding does not draw a coloured line along the
-            frame's edge. Shipped weights, 256², ``pointweave eval``'s 10 triplets: fox 26.46 -> 26.52
-            dB (its outer 2 px +0.6 dB on 4 triplets), templeRing +0.005, fern +0.004, templeSparseRing
-            and Sacré-Cœur ±0.000; the decoder sees 6 % more pixels. Frames decoded in tiles (over
-            2¹⁹ pixels) are not padded.
-    """
+    """What ``encode``/``render`` may be asked to do differently; ``None`` = the model's default."""
 
     K: int | None = None
+    """Candidates per ray (>= 1). None: the K the model was trained at (``cfg.knn_k``, 20). Any K works at
+    render time: the entropy cue is rescaled to the trained K (see ``Cues``)."""
     k_min: int | None = None
+    """Adaptive K per pixel. None or 0, or k_min >= K: every pixel attends over K candidates, as the paper
+    does. Otherwise a pixel attends over the candidates that project within ``k_radius`` context-grid cells
+    of it (``k_radius · stride`` pixels, scaled by the target/context focal ratio), rounded up to a multiple
+    of ``k_min`` and clamped to [k_min, K]: where the point budget thinned the points (flat regions), fewer
+    candidates fall in that radius, and the attention, the render's largest cost, shrinks with them."""
     k_radius: float = 1.8
+    """The adaptive-K radius in context lifting-grid cells (> 0); 1.8 holds about 20 points of two views at
+    the full stride-4 density (2 · π · 1.8² ≈ 20)."""
     point_budget: PointBudget | None = None
+    """The budget ``encode`` applies (None: the preset's, ``presets.POINT_BUDGETS``)."""
     chunk: int | None = None
-    knn_backend: Literal["auto", "kdtree", "torch"] = "auto"
+    """Target pixels per chunk of the per-pixel stages (>= 16; None: :data:`DEFAULT_CHUNK` for the points'
+    device, :data:`FUSED_CPU_CHUNK` where the fused CPU kernel runs). The result does not depend on it, bit
+    for bit."""
+    knn_backend: KnnBackend = "auto"
+    """``"auto"`` (cKDTree on CPU, torch on GPU), ``"kdtree"`` or ``"torch"``."""
     retrieval: bool = True
-    decoder_precision: Literal["float32", "bfloat16"] = "float32"
+    """False switches context retrieval off (the paper's Table 6b ablation): W is all zeros, so the decoder
+    sees only the point features and cues."""
+    decoder_precision: DecoderPrecision = "float32"
+    """``"float32"`` or ``"bfloat16"``: the decoder's matrix products and convolutions in bfloat16 (autocast;
+    normalizations stay float32), close to float32 but not equal. Meant for GPUs and CPUs with native
+    bfloat16; it pays for a wide decoder (the ``paper`` preset), not for the narrow ``cpu`` one (time it with
+    ``pointweave bench --decoder-precisions float32 bfloat16``)."""
     decoder_border: int = 4
+    """Pixels of edge-replicated decoder input added round the frame and cropped off again (0: none), so the
+    decoder's zero padding does not draw a coloured line along the frame's edge. Frames decoded in tiles
+    (over 2¹⁹ pixels) are not padded."""
     refine: RefineLevel | RefineConfig = "off"
+    """Depth refinement at encode time against the support photos ``encode`` is given (the scene's other
+    photos; :mod:`pointweave.model.refine`): a level name (``"off"``: the feed-forward points exactly,
+    ``"fast"``, ``"full"``) or a :class:`~pointweave.model.refine.RefineConfig`."""
     agreement: AgreementConfig | None = None
+    """The cross-view agreement filter at encode time (:mod:`pointweave.model.agreement`): an
+    :class:`~pointweave.model.agreement.AgreementConfig`, or None: every point is kept."""
 
     def __post_init__(self) -> None:
         if isinstance(self.point_budget, dict):  # from asdict() output (JSON, checkpoints)
@@ -322,23 +316,33 @@ class RenderOptions:
 
 @dataclass(frozen=True)
 class RenderPlan:
-    """The options ``render`` runs with, every default resolved.
-
-    Attributes:
-        K: candidates per ray; trained_k: the K the decoder was trained with (the entropy reference).
-        chunk: target pixels per chunk. k_min: adaptive K's step, or None for a fixed K.
-        k_radius, knn_backend, retrieval, decoder_precision, decoder_border: as in :class:`RenderOptions`.
-    """
+    """The options ``render`` runs with, every default resolved (see :meth:`RenderOptions.plan`)."""
 
     K: int
+    """Candidates per ray."""
     trained_k: int
+    """The K the decoder was trained with (the entropy cue's reference)."""
     chunk: int
+    """Target pixels per chunk of the per-pixel stages."""
     k_min: int | None
+    """Adaptive K's step, or None for a fixed K."""
     k_radius: float
-    knn_backend: str
+    """The adaptive-K radius in context lifting-grid cells, as in :class:`RenderOptions`."""
+    knn_backend: KnnBackend
+    """How candidates are found, as in :class:`RenderOptions`."""
     retrieval: bool
-    decoder_precision: str = "float32"
+    """Context retrieval on, as in :class:`RenderOptions`."""
+    decoder_precision: DecoderPrecision = "float32"
+    """The decoder's arithmetic, as in :class:`RenderOptions`."""
     decoder_border: int = 0
+    """Edge-replicated pixels round the decoder's input, as in :class:`RenderOptions`."""
+
+    def __post_init__(self) -> None:
+        if self.knn_backend not in KNN_BACKENDS:
+            raise PointWeaveError(f"unknown knn backend {self.knn_backend!r}; valid: {', '.join(KNN_BACKENDS)}")
+        if self.decoder_precision not in DECODER_PRECISIONS:
+            raise PointWeaveError(f"unknown decoder precision {self.decoder_precision!r}; valid: "
+                                  f"{', '.join(DECODER_PRECISIONS)}")
 
     @property
     def adaptive(self) -> bool:

@@ -1,4 +1,5 @@
-"""Named presets: ``paper`` (the paper's sizes) and ``cpu`` (trainable on 2 CPU cores), and their render defaults.
+"""Named presets and their render defaults: ``paper`` (the paper's sizes); ``cpu``, ``cpu-deep`` and
+``cpu-sparse`` (trainable on 2 CPU cores).
 
 A preset is a frozen :class:`~pointweave.config.ModelConfig` whose defaults are the paper's values
 (§3, §4 "Implementation details"). ``get_preset(name)`` returns it (variants:
@@ -8,7 +9,7 @@ its model renders with unless told otherwise. ``pointweave info --preset NAME`` 
 model.
 
 Why the ``cpu`` widths are what they are (measured on this project's 2-core CPU, torch 2.13,
-see the numbers in ``scripts/bench_model.py`` and the docstring of :data:`CPU`): the
+see the numbers in ``benchmarks/bench_model.py`` and the docstring of :data:`CPU`): the
 paper's C = 32, R = 8, K = 20 and stride 4 are kept, so the point interface and the
 ray-to-point attention are the paper's exactly; only the backbone and the decoder get narrower.
 """
@@ -40,10 +41,9 @@ __all__ = [
 
 #: Each preset's default point budget (what ``RenderOptions(point_budget=None)`` resolves to).
 #: ``paper`` keeps every point, as the paper does. ``cpu`` uses the adaptive stride, by measurement
-#: (``scripts/bench_budget.py``, shipped weights, 256², 10 neighbour triplets per real set): it keeps
-#: 44 / 49 / 64 % of the points on temple / fox / fern for +0.04 / +0.05 / −0.02 dB, while the merge
-#: (tolerance 0.05) keeps 74 / 96 / 75 % (the weights' depths disagree across views) and plain stride 8
-#: loses 0.36 dB on fern. Render time hardly moves with M either way (its per-pixel work is set by
+#: (``benchmarks/bench_budget.py``; figures in docs/results.md): it keeps about half the points at the
+#: same quality, where the merge keeps most (the weights' depths disagree across views) and plain
+#: stride 8 loses detail. Render time hardly moves with M either way (its per-pixel work is set by
 #: K); what the budget saves is the point set itself: memory, PLY size, the KNN build.
 POINT_BUDGETS: dict[str, PointBudget] = {
     "paper": PointBudget(mode="off"),
@@ -81,8 +81,8 @@ CPU = ModelConfig(
     decoder=DecoderConfig(width=32, enc_blocks=(1, 1), middle_blocks=2, dec_blocks=(1, 1)),
 )
 
-#: ``cpu`` with a decoder twice as deep (2 blocks per level, 4 in the middle): the capacity study of
-#: issue #17. Its extra NAFNet blocks start as identities (β = γ = 0), so
+#: ``cpu`` with a decoder twice as deep (2 blocks per level, 4 in the middle): a capacity study.
+#: Its extra NAFNet blocks start as identities (β = γ = 0), so
 #: ``scripts/grow_decoder.py`` turns ``cpu`` weights into ``cpu-deep`` weights that render exactly the same,
 #: and fine-tuning both for the same wall-clock time compares capacity, not initialisation.
 CPU_DEEP = ModelConfig(
@@ -90,7 +90,7 @@ CPU_DEEP = ModelConfig(
     backbone=CPU.backbone,
     decoder=DecoderConfig(width=32, enc_blocks=(2, 2), middle_blocks=4, dec_blocks=(2, 2)),
 )
-# issue #17: ``cpu`` whose backbone also reads the SfM points each context view observes
+# ``cpu`` whose backbone also reads the SfM points each context view observes
 CPU_SPARSE = ModelConfig(
     name="cpu-sparse",
     backbone=dataclasses.replace(CPU.backbone, sparse_depth_input=True),

@@ -24,7 +24,7 @@ from .presets import get_preset
 
 __all__ = ["load_model", "ModelInfo", "shipped_weights_path", "DEFAULT_PRESET", "WEIGHTS_DIR"]
 
-DEFAULT_PRESET = "cpu-sparse"  # stage 7: reads the SfM points a Scene keeps (issue #17); "cpu" is stage 5
+DEFAULT_PRESET = "cpu-sparse"  # reads the SfM points a Scene keeps; "cpu" is the same network without them
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 _warned_untrained = False
 

@@ -64,6 +64,7 @@ def _load(root: str, stamp: tuple) -> dict[str, np.ndarray]:
         return {name: xyz[idx] for name, idx in zip(names, observed, strict=True)}
     model = folder / COLMAP_DIR
     if (model / "points3D.bin").is_file() or (model / "points3D.txt").is_file():
+        import PIL.Image  # noqa: F401  (first: pycolmap's own zlib breaks Pillow's PNG writer otherwise)
         import pycolmap  # lazily: only Scenes with a COLMAP model need it
 
         try:

@@ -1,4 +1,4 @@
-"""Sparse SfM points as a depth reference: per-view robust scale/shift alignment (issue #17).
+"""Sparse SfM points as a depth reference: per-view robust scale/shift alignment.
 
 The backbone's depth is right up to the scale the normalization and the cost volume's range
 allow; where a Scene carries SfM points (with the views that observe them), each context view's
@@ -102,7 +102,7 @@ def sample_depth(depth: Tensor, uv: Tensor) -> Tensor:
 
 def rasterize_sparse_depth(points: Tensor, K: Tensor, w2c: Tensor, height: int, width: int) -> Tensor:
     """The z-depth of ``points`` ``(P, 3)`` in the camera ``K`` ``(3, 3)``, ``w2c`` ``(4, 4)`` as a
-    ``(height, width)`` map, 0 where no point falls (the backbone's sparse-depth input, issue #17).
+    ``(height, width)`` map, 0 where no point falls (the backbone's sparse-depth input).
 
     Each point lands in the pixel holding its projection; where several do, the nearest is kept
     (the one the view sees). Points behind the camera, outside the image or non-finite are dropped.
@@ -160,7 +160,7 @@ def align_point_set(points, sparse_points: Sequence[Sequence[Tensor | None]], **
     positions = points.positions.clone()
     depths = points.depths.clone()
     coarse = points.coarse_depths.clone() if points.coarse_depths is not None else None
-    centers = points.cameras.centers.float()  # (B, V, 3)
+    centers = points.cameras.centres.float()  # (B, V, 3)
     fits: list[list[DepthFit]] = []
     for b in range(B):
         row = []

@@ -98,7 +98,7 @@ def svg() -> str:
              f'<rect width="{WIDTH}" height="{HEIGHT}" fill="white"/>',
              '<text x="20" y="620" font-size="13" fill="#555">Data flows along the arrows. Imports: pointweave '
              'imports no other package, ingest and synth import only pointweave, pipelines may import all three '
-             '(tests/test_architecture.py).</text>']
+             '(tests/architecture/test_layering.py).</text>']
     parts += [_arrow(*a) for a in ARROWS]
     parts += [_box(*b) for b in BOXES.values()]
     x, y, w, _, lines, _ = BOXES["cli"]

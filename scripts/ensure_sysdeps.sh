@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # System packages from Debian, installed when missing (and said so):
 # - libusb-1.0-0: open3d's wheel links against it (`import open3d` fails without it);
-# - chromium: the headless browser tests/test_viewer.py drives `pointweave view` with (optional: without it
+# - chromium: the headless browser tests/viewer/test_viewer.py drives `pointweave view` with (optional: without it
 #   that one test skips with the reason, so a failed install only warns).
 set -euo pipefail
 SUDO=""
@@ -24,6 +24,6 @@ if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/
     if apt_install chromium; then
         echo "[setup] chromium installed" >&2
     else
-        echo "[setup] warning: chromium could not be installed; tests/test_viewer.py's browser test will skip" >&2
+        echo "[setup] warning: chromium could not be installed; tests/viewer/test_viewer.py's browser test will skip" >&2
     fi
 fi

@@ -15,7 +15,7 @@
 #      8.25 minutes of work inside the 9-minute limit (the rest: interpreter start, the preflight's wheel
 #      install, the outputs): 1.5 of them are kept for the evaluation, training stops on the script's own clock,
 #      and burst.pt is in $OUT before the evaluation starts, so even a call cut off at 540 s brings it back.
-#   3. check it runs (tests/test_gpu_burst.py does this on the CPU):
+#   3. check it runs (tests/training/test_gpu_burst.py does this on the CPU):
 #        scripts/gpu_burst.sh --device cpu --dry-run
 #
 # On the device there is no .venv: python3 (with torch) runs the checkout through PYTHONPATH, and a preflight

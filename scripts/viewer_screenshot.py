@@ -71,9 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     t_app = time.perf_counter()
     app = ViewerApp(src, ViewerOptions(port=free_port(), output_dir=tmp / "out", preview_width=args.preview_width,
                                        full_width=args.render_width, quiet=True))
-    app.g_splats.value = not args.no_splats
+    app.panel.show_splats.value = not args.no_splats
     if args.no_points:
-        app.g_points.value = False
+        app.panel.show_points.value = False
     devtools_port = free_port()
     proc = subprocess.Popen([chromium, "--headless", "--no-sandbox", *GL_FLAGS, "--disable-background-networking",
                              "--disable-component-update", "--disable-sync", "--no-first-run",

@@ -11,35 +11,17 @@ import math
 
 import numpy as np
 
+from pointweave.poses import look_at_one
+
 __all__ = ["look_at", "intrinsics_from_fov", "sample_fov", "view_parameters", "WORLD_UP", "roll_pitch_yaw"]
 
 WORLD_UP = np.array([0.0, 1.0, 0.0])
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, roll_deg: float = 0.0, up: np.ndarray = WORLD_UP) -> np.ndarray:
-    """OpenCV ``w2c`` ``(4, 4)`` of a camera at ``eye`` looking at ``target``, rolled about its axis.
-
-    The same right = forward x up construction as :func:`pipelines.render.trajectories.look_at_w2c`
-    (batched, for paths) and :func:`pointweave.model.synthetic.look_at_w2c` (torch, for model
-    tests), kept as its own copy on purpose: one shared function would compute the norms and the
-    matrix-vector product the batched way, which differs in the last bit for about one vector in ten,
-    and every generated sample (training data, ``scripts/eval_procedural.py``) must stay byte-identical.
-    """
-    forward = target - eye
-    forward = forward / np.linalg.norm(forward)
-    right = np.cross(forward, up)
-    if np.linalg.norm(right) < 1e-6:  # looking straight up or down: any horizontal right will do
-        right = np.cross(forward, np.array([1.0, 0.0, 0.0]))
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    roll = math.radians(roll_deg)
-    right, down = (math.cos(roll) * right + math.sin(roll) * down,
-                   -math.sin(roll) * right + math.cos(roll) * down)
-    R = np.stack([right, down, forward])
-    w2c = np.eye(4)
-    w2c[:3, :3] = R
-    w2c[:3, 3] = -R @ eye
-    return w2c
+    """OpenCV ``w2c`` ``(4, 4)`` of a camera at ``eye`` looking at ``target``, rolled about its axis, in
+    the generated scenes' y-up world (:func:`pointweave.poses.look_at_one`)."""
+    return look_at_one(eye, target, up, roll_deg)
 
 
 def roll_pitch_yaw(eye: np.ndarray, yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
@@ -82,7 +64,7 @@ def view_parameters(rng: np.random.Generator, num_context: int, num_target: int,
     """Path parameters in [0, 1] for all views in capture order, and which are context / target.
 
     Context views sit at evenly spaced parameters from 0 to 1 (the first and last bound the
-    gap); targets are uniform between them (RealEstate10K protocol, anchors.md §2.4), or up to
+    gap); targets are uniform between them (the RealEstate10K protocol), or up to
     ``extrapolate`` beyond either end.
     """
     context = np.linspace(0.0, 1.0, num_context) if num_context > 1 else np.zeros(1)

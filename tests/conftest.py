@@ -48,8 +48,10 @@ def extracted_database(paths, tmp_path: Path, **sfm_options):
     ``tmp_path / "db.db"``: ``(prepared, read)`` where ``read(fn)`` calls ``fn`` on the opened COLMAP database."""
     import pycolmap
 
-    from ingest.photos import SfMConfig, _extract, _prepare
+    from ingest.photos import SfMConfig
     from ingest.report import IngestReport
+    from ingest.sfm import _extract
+    from ingest.sfm_prepare import _prepare
 
     report = IngestReport(source=str(tmp_path), format="photos")
     config = SfMConfig(progress=False, **sfm_options)

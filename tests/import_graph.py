@@ -1,5 +1,5 @@
 """The project's import graph, read from the source with :mod:`ast` (every import counts, a
-function-level one too): shared by tests/test_architecture.py and anything else that checks the
+function-level one too): shared by tests/architecture/test_layering.py and anything else that checks the
 shape of the packages."""
 
 from __future__ import annotations

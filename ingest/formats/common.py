@@ -72,14 +72,12 @@ class ImportOptions:
     progress: bool = True
     sfm: Any = None
     # known cameras without depth bounds: triangulate two-view points with the known poses
-    # (ingest.triangulate) for per-view near/far; measured on fox (transforms.json, 256²,
-    # 10 triplets): 21.64 → 26.46 dB against the default 0.05–100 range
+    # (ingest.triangulate) for per-view near/far, far tighter than a generic 0.05–100 range
     triangulate: bool = True
 
 
 # Importers whose own bounds are a bounding box, looser than the points a view sees: their views take
-# triangulated bounds where they see enough points. Middlebury, 256², 10 triplets, shipped weights:
-# templeRing 24.09 -> 24.31 dB, templeSparseRing 16.71 -> 16.94 dB
+# triangulated bounds where they see enough points (docs/results.md, "Why the defaults").
 POINT_BOUNDS_OVER_DATASET = ("middlebury",)
 
 

@@ -11,27 +11,20 @@ HELP = "Adapt the model to one posed scene (leave-one-out fine-tuning for N seco
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pipelines.cli.model_args import (
+        add_config_arguments,
         add_json_argument,
         add_model_arguments,
         add_output_argument,
         add_overwrite_argument,
         add_quiet_argument,
-        number_in,
     )
-    from pipelines.sizes import size_type
-    from pipelines.training.adapt import PARAM_GROUPS, AdaptConfig
+    from pipelines.training.adapt import AdaptConfig
 
-    d = AdaptConfig()
     parser.add_argument("scene", help="a Scene folder (or a dataset folder `pointweave ingest` can import)")
     add_output_argument(parser, "the adapted checkpoint (.pt)")
-    parser.add_argument("--seconds", type=number_in(float, 0, 86400, low_open=True), default=d.seconds,
-                        help="time budget (default %(default)s s)")
-    parser.add_argument("--params", choices=list(PARAM_GROUPS), default=d.params,
-                        help="what to fine-tune (default: %(default)s)")
-    parser.add_argument("--lr", type=number_in(float, 0, 1, low_open=True), default=d.lr)
-    parser.add_argument("--size", type=size_type(), default=d.size, metavar="WxH", help="training crop size")
+    add_config_arguments(parser, AdaptConfig, ["seconds", "params", "lr", "size"])
     parser.add_argument("--holdout", default="", help="comma-separated view indices never used (for scoring)")
-    parser.add_argument("--max-steps", type=number_in(int, 1, 10**9), default=None, help="stop after this many steps")
+    add_config_arguments(parser, AdaptConfig, ["max_steps"])
     add_overwrite_argument(parser)
     add_quiet_argument(parser)
     add_json_argument(parser, "the checkpoint, its provenance and the final loss; the report is this object "
@@ -40,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.from_config import config_from_args
     from pipelines.cli.scenes import INGEST_MORE, scene_for, too_few_views
     from pipelines.training.adapt import AdaptConfig, adapt
     from pointweave.atomic import check_output
@@ -60,8 +54,7 @@ def run(args: argparse.Namespace) -> int:
                             "--holdout)", f"hold out fewer views {INGEST_MORE}")
     model, info = load_model(args.preset, args.checkpoint, device=args.device, allow_untrained=args.untrained,
                              seed=args.seed)
-    cfg = AdaptConfig(seconds=args.seconds, params=args.params, lr=args.lr, size=tuple(args.size),
-                      holdout=holdout, max_steps=args.max_steps, seed=args.seed)
+    cfg = config_from_args(AdaptConfig, args, holdout=holdout)  # --seed (the model flags') included
     log = adapt(model, scene, cfg, device=args.device, progress=not args.quiet)
     provenance = {"adapted_on": str(scene.root), "seconds": log[-1]["seconds"] if log else 0.0,
                   "steps": len(log), "params": cfg.params, "holdout": holdout,

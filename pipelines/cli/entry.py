@@ -59,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         # `kill`, a CI timeout or a scheduler's SIGTERM cleans up like Ctrl-C: every job writes
         # to temporary names and removes them on KeyboardInterrupt. Installed before the subcommands
         # are imported: that takes seconds (torch, pycolmap), and a SIGTERM then killed the process
-        # with no word (measured: 1 of 10 SIGTERMs of an 8-photo ingest; ingest puts this handler back
-        # after pycolmap's import replaces it).
+        # with no word (ingest puts this handler back after pycolmap's import replaces it).
         signal.signal(signal.SIGTERM, _terminate)
     try:
         parser = build_parser()

@@ -5,17 +5,16 @@ from __future__ import annotations
 import argparse
 
 from pipelines.cli.model_args import (
+    add_config_arguments,
     add_context_arguments,
     add_json_argument,
     add_model_arguments,
     add_output_argument,
-    add_overwrite_argument,
     add_quiet_argument,
     add_render_arguments,
     add_scene_arguments,
     cli_warnings,
     config_from_args,
-    number_in,
     print_video_summary,
 )
 
@@ -23,27 +22,26 @@ HELP = "Render a fly-through video (H.264 MP4) of a photo folder, a video or a S
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.render.config import FlythroughConfig
+
     add_scene_arguments(parser)
     add_output_argument(parser, "the .mp4 to write, or the folder of PNG frames with "
                         "--output-format images (plus _contact.png, _cameras.json, _support.png and _timings.json "
                         "beside it)")
-    parser.add_argument("--ply", default=None, help="also export the encoded points to this PLY")
-    add_overwrite_argument(parser)
+    add_config_arguments(parser, FlythroughConfig, ["ply", "overwrite"])
     add_quiet_argument(parser)
     add_json_argument(parser, "the run's summary")
     add_render_arguments(parser)
     add_context_arguments(parser)
     add_model_arguments(parser)
-    parser.add_argument("--adapt-seconds", type=number_in(float, 0, 86400), default=0.0, metavar="N",
-                        help="fine-tune the model on this scene's own photos for N seconds before encoding "
-                             "(slower, more accurate; see `pointweave adapt`)")
+    add_config_arguments(parser, FlythroughConfig, ["adapt_seconds"])
 
 
-def capture_note(args: argparse.Namespace, cfg):
-    """``cfg`` whose ``on_frame`` prints the capture-gap line of the fly-through's Scene
-    (:func:`pipelines.render.report.capture_gap_line`) once, at the first frame, right under the estimate; when
-    the input already is a Scene it is printed now instead, before the model loads. ``cfg`` as is with --quiet."""
-    from dataclasses import replace
+def capture_note(args: argparse.Namespace, cfg, then=None):
+    """The ``on_frame`` callback for :func:`pipelines.render.flythrough.run_flythrough` that prints the capture-gap
+    line of the fly-through's Scene (:func:`pipelines.render.report.capture_gap_line`) once, at the first frame,
+    right under the estimate, then calls ``then(done, total)`` (when given); when the input already is a Scene
+    the line is printed now instead, before the model loads. With --quiet (``cfg.progress`` off): ``then``."""
     from pathlib import Path
 
     from pipelines.render.outputs import output_paths
@@ -51,12 +49,11 @@ def capture_note(args: argparse.Namespace, cfg):
     from pointweave.scene import SCENE_FILE
 
     if not cfg.progress:
-        return cfg
+        return then
     video = output_paths(args.output, cfg.output_format)["video"]
     ingested = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")  # as run_flythrough
     given = (Path(args.input) / SCENE_FILE).is_file()
     pending = [Path(args.input) if given else ingested]  # the Scene not yet looked at
-    then = cfg.on_frame
 
     def note() -> None:
         line = capture_gap_line(pending.pop()) if pending else None
@@ -70,7 +67,7 @@ def capture_note(args: argparse.Namespace, cfg):
 
     if given:
         note()
-    return replace(cfg, on_frame=on_frame)
+    return on_frame
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
     require_context_views(Path(args.input), args.context, "flythrough")  # before the model loads or SfM runs
     with cli_warnings("flythrough"):
-        summary = run_flythrough(args.input, args.output, capture_note(args, config_from_args(args)))
+        cfg = config_from_args(args)
+        summary = run_flythrough(args.input, args.output, cfg, on_frame=capture_note(args, cfg))
     height, width = summary["video_size"]
     print_video_summary(args, summary, f"{summary['frames']} frames, {width}x{height}")
     return 0

@@ -21,44 +21,18 @@ HELP = "Train a PointWeave preset (procedural data, a sample pool, or Scene fold
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pipelines.cli.model_args import add_output_argument, add_quiet_argument, number_in, seed_type
-    from pipelines.sizes import size_type
+    from pipelines.cli.model_args import add_config_arguments, add_quiet_argument, number_in
     from pipelines.training.train import TrainConfig
 
-    d = TrainConfig()
-    parser.add_argument("--preset", default=d.preset, help="model preset (default: %(default)s)")
-    add_output_argument(parser, "run folder: checkpoints, logs, validation PNGs (default: %(default)s)", required=False,
-                        default=d.out_dir)
-    parser.add_argument("--steps", type=number_in(int, 1, 10**9), default=d.steps, help="total optimizer steps")
-    parser.add_argument("--max-minutes", type=number_in(float, 0, 10**6, low_open=True), default=d.max_minutes,
-                        metavar="MINUTES",
-                        help="also stop (checkpointed, exit 0) once the training loop has run this long, wall-clock; "
-                             "the learning-rate schedule still spans --steps (default: no time limit)")
-    parser.add_argument("--batch-size", type=number_in(int, 1, 4096), default=d.batch_size,
-                        help="global batch (split over ranks)")
-    parser.add_argument("--size", type=size_type(), default=d.image_size, help="training image size WxH")
-    parser.add_argument("--context", type=number_in(int, 2, 8), default=d.num_context, help="context views per sample")
-    parser.add_argument("--targets", type=number_in(int, 1, 64), default=d.num_targets, help="target views per sample")
-    parser.add_argument("--lr-renderer", type=number_in(float, 0, 1, low_open=True), default=d.lr_renderer)
-    parser.add_argument("--lr-backbone", type=number_in(float, 0, 1), default=d.lr_backbone)
-    parser.add_argument("--lr-sparse", type=number_in(float, 0, 1), default=None,
-                        help="a preset with sparse_depth_input: learning rate of its two input convolutions "
-                             "(default: --lr-backbone's)")
-    parser.add_argument("--warmup", type=number_in(int, 0, 10**9), default=d.warmup_steps)
-    parser.add_argument("--grad-clip", type=number_in(float, 0, 1e6, low_open=True), default=d.grad_clip)
-    parser.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    parser.add_argument("--perceptual-weight", type=number_in(float, 0, 1000), default=d.perceptual_weight)
-    parser.add_argument("--depth-weight", type=number_in(float, 0, 1000), default=d.depth_weight,
-                        help="inverse-depth L1 on the context views' predicted depth (GT from procedural data)")
-    parser.add_argument("--point-depth-weight", type=number_in(float, 0, 1000), default=d.point_depth_weight,
-                        help="relative inverse-depth error (capped at 20 %%) of the context views' predicted depth "
-                             "at the SfM points of real Scenes (--real-scenes; default: off)")
-    parser.add_argument("--gradient-weight", type=number_in(float, 0, 1000), default=d.gradient_weight,
-                        help="L1 between Sobel gradients of render and photo, a sharpness term (default: off)")
+    add_config_arguments(parser, TrainConfig, [
+        "preset", "out_dir", "steps", "max_minutes", "batch_size", "image_size", "num_context", "num_targets",
+        "lr_renderer", "lr_backbone", "lr_sparse", "warmup_steps", "grad_clip", "bf16", "perceptual_weight",
+        "depth_weight", "point_depth_weight", "gradient_weight"])
+    # the model and the data, not the recipe: read by run() and _dataset(), never stored in TrainConfig
     parser.add_argument("--validity-ramp", type=number_in(float, 0, 0.5), default=None, metavar="FRACTION",
                         help="train a model whose retrieval validity ramps over this fraction of a context "
                              "image's shorter side (default: the preset's, 0 = the paper's hard mask)")
-    parser.add_argument("--vgg16-weights", default=None, help="torchvision vgg16-397923af.pth for LPIPS-VGG")
+    add_config_arguments(parser, TrainConfig, ["vgg16_weights"])
     parser.add_argument("--exposure-sigma", type=number_in(float, 0, 5), default=None,
                         help="procedural data: log-gain std of the exposure drift between views (default: the "
                              "generator's 0.15; lower = less unpredictable target brightness)")
@@ -82,14 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sparse-keep-min", type=number_in(float, 0, 1), default=0.2,
                         help="a preset with sparse_depth_input: otherwise each point is kept with a probability "
                              "drawn from [this, 1] (default: %(default)s)")
-    parser.add_argument("--workers", type=number_in(int, 0, 256), default=d.num_workers,
-                        help="data-loader workers (single-threaded)")
-    parser.add_argument("--checkpoint-every", type=number_in(int, 1, 10**9), default=d.checkpoint_every)
-    parser.add_argument("--validate-every", type=number_in(int, 1, 10**9), default=d.validate_every)
-    parser.add_argument("--log-every", type=number_in(int, 1, 10**9), default=d.log_every)
+    add_config_arguments(parser, TrainConfig, ["num_workers", "checkpoint_every", "validate_every", "log_every"])
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    parser.add_argument("--init-checkpoint", default=None, help="start from these weights (new optimizer)")
-    parser.add_argument("--seed", type=seed_type, default=d.seed, help="seed of the weights and the data order")
+    add_config_arguments(parser, TrainConfig, ["init_checkpoint", "seed"])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
                         help="cpu, cuda or cuda:N (default: cuda when available, else cpu)")
     add_quiet_argument(parser)
@@ -208,6 +177,7 @@ def _with_validity_ramp(model_cfg, args: argparse.Namespace, cfg):
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipelines.cli.from_config import config_from_args
     from pipelines.training.data import LoaderBatchFn, StepSampler, batch_fn_for
     from pipelines.training.train import TrainConfig, Trainer
     from pointweave.errors import PointWeaveError
@@ -222,17 +192,7 @@ def run(args: argparse.Namespace) -> int:
         if device.startswith("cuda"):
             device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
             torch.cuda.set_device(device)
-    cfg = TrainConfig(
-        preset=args.preset, out_dir=args.output, steps=args.steps, batch_size=args.batch_size,
-        image_size=tuple(args.size), num_context=args.context, num_targets=args.targets,
-        lr_renderer=args.lr_renderer, lr_backbone=args.lr_backbone, lr_sparse=getattr(args, "lr_sparse", None),
-        warmup_steps=args.warmup,
-        grad_clip=args.grad_clip, bf16=args.bf16, perceptual_weight=args.perceptual_weight,
-        depth_weight=args.depth_weight, point_depth_weight=args.point_depth_weight,
-        gradient_weight=args.gradient_weight, seed=args.seed, num_workers=args.workers,
-        checkpoint_every=args.checkpoint_every, validate_every=args.validate_every, log_every=args.log_every,
-        init_checkpoint=args.init_checkpoint, vgg16_weights=args.vgg16_weights,
-        max_minutes=getattr(args, "max_minutes", None))
+    cfg = config_from_args(TrainConfig, args)  # every recipe flag; the data's are read below
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     model_cfg = _with_validity_ramp(get_preset(cfg.preset), args, cfg)

@@ -6,12 +6,21 @@ import argparse
 import time
 from pathlib import Path
 
-from pipelines.cli.model_args import add_model_arguments, add_scene_arguments, cli_warnings, config_from_args, number_in
+from pipelines.cli.model_args import (
+    add_config_arguments,
+    add_model_arguments,
+    add_scene_arguments,
+    cli_warnings,
+    config_from_args,
+    number_in,
+)
 
 HELP = "Open a browser viewer (viser) of a photo folder, video, Scene or featured PLY: live render, camera paths."
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pipelines.render.config import FlythroughConfig
+
     add_scene_arguments(parser)
     group = parser.add_argument_group("server")
     group.add_argument("--host", default="127.0.0.1",
@@ -27,10 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="width of the refined view (default 256)")
     group.add_argument("--points-shown", type=number_in(int, 0, 10**7), default=30_000,
                        help="featured points drawn (default 30000)")
-    group.add_argument("--K", type=number_in(int, 1, 512), default=None,
-                       help="candidate points per ray (default: the preset's)")
-    group.add_argument("--memory-budget", type=number_in(float, 16, 2**20), default=1024.0, metavar="MB",
-                       help="memory of the encode cache and renders (default 1024 MB)")
+    add_config_arguments(group, FlythroughConfig, ["K", "memory_budget_mb"])
     group.add_argument("--quiet", action="store_true", help="no progress messages")
     add_model_arguments(parser)
 

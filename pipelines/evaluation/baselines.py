@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from pointweave.cameras import Cameras, camera_centers
+from pointweave.cameras import Cameras, camera_centres
 
 __all__ = ["camera_distance", "nearest_view", "forward_splat", "fill_holes"]
 
@@ -37,7 +37,7 @@ def camera_distance(w2c_a: Tensor, w2c_b: Tensor, rotation_weight: float = 1.0,
     (``acos((tr(R_a R_b^T) - 1) / 2)``), so with the default weight a 1-radian turn costs as
     much as moving one ``length_scale``.
     """
-    dist = (camera_centers(w2c_a) - camera_centers(w2c_b)).norm(dim=-1)
+    dist = (camera_centres(w2c_a) - camera_centres(w2c_b)).norm(dim=-1)
     rel = w2c_a[..., :3, :3] @ w2c_b[..., :3, :3].transpose(-1, -2)
     cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1.0, 1.0)
     return dist / length_scale + rotation_weight * torch.arccos(cos)
@@ -58,7 +58,7 @@ def nearest_view(context: Cameras, images: Tensor, target: Cameras,
         images ``(B, T, 3, H_t, W_t)`` (resized when sizes differ) and the chosen view ``(B, T)``.
     """
     B, V = context.batch_shape
-    centres = context.centers
+    centres = context.centres
     if V > 1:
         pair = torch.cdist(centres, centres)  # (B, V, V)
         scale = pair.sum((-1, -2)) / (V * (V - 1))

@@ -1,6 +1,6 @@
-"""Evaluation as the anchors do it, with the baselines in the same run on the same targets.
+"""Evaluation as the reference implementations do it, with the baselines in the same run on the same targets.
 
-Protocol (anchors.md §2.5): PSNR on images clipped to [0, 1], SSIM with an 11x11 Gaussian
+Protocol (pixelSplat / MVSplat / LagerNVS evaluation): PSNR on images clipped to [0, 1], SSIM with an 11x11 Gaussian
 window (equal to scikit-image's), LPIPS-VGG only when its weights are on disk. Each metric
 is averaged over the targets of an index entry ("scene" in RealEstate10K's index), then
 over entries.
@@ -20,7 +20,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -40,7 +40,9 @@ from pointweave.views import prepare_with_support
 __all__ = ["EvalConfig", "photo_set_index", "spread_index", "load_index", "evaluate_scene", "summarize",
            "write_outputs", "error_map", "METHODS", "METRICS"]
 
-METHODS = ("model", "no_retrieval", "nearest", "splat")
+#: What is scored on each target: the model, the model without retrieval, the nearest photo, the forward splat.
+Method = Literal["model", "no_retrieval", "nearest", "splat"]
+METHODS: tuple[str, ...] = get_args(Method)
 # per-target metrics; "sharpness" is the Laplacian-variance ratio render / photo (1 = as sharp);
 # "edge_p" / "edge_r" the edge precision / recall within 2 px (doubles lower the first, blur the second)
 METRICS = ("psnr", "ssim", "lpips", "sharpness", "edge_p", "edge_r")
@@ -48,12 +50,25 @@ METRICS = ("psnr", "ssim", "lpips", "sharpness", "edge_p", "edge_r")
 
 @dataclass
 class EvalConfig:
+    """One evaluation run of :func:`evaluate_scene`."""
+
     size: tuple[int, int] = (256, 256)
-    options: RenderOptions = field(default_factory=RenderOptions)  # how to encode and render (K, budget, ...)
-    methods: tuple[str, ...] = METHODS
+    """``(H, W)`` the context views and targets are evaluated at"""
+    options: RenderOptions = field(default_factory=RenderOptions)
+    """how to encode and render (K, point budget, refinement, ...)"""
+    methods: tuple[Method, ...] = METHODS
+    """the methods scored, in :data:`METHODS`"""
     normalize: bool = True
-    grids: int = 4                     # PNG grids (target | render | error) written per scene
-    sparse_points: bool = True         # give a sparse-depth backbone the Scene's SfM points (issue #17)
+    """normalize the context cameras as LagerNVS does (False: the ablation without it)"""
+    grids: int = 4
+    """PNG grids (target | render | error) written per scene"""
+    sparse_points: bool = True
+    """give a sparse-depth backbone the Scene's SfM points"""
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise PointWeaveError(f"unknown eval method {unknown[0]!r}; valid: {', '.join(METHODS)}")
 
 
 def spread_index(scene: Scene, gap: int = 2, count: int = 10) -> dict[str, dict[str, list[int]]]:

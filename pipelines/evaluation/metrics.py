@@ -269,7 +269,7 @@ def image_metrics(pred: Tensor, gt: Tensor, mask: Tensor | None = None,
 
 
 def sharpness_ratio(pred: Tensor, gt: Tensor) -> Tensor:
-    """Blur as a number (issue #17): variance of the Laplacian of the render over that of the
+    """Blur as a number: variance of the Laplacian of the render over that of the
     ground truth, per image of ``(B, 3, H, W)`` pairs in [0, 1], on luma. 1 is as sharp as the
     photo, below 1 blurrier, above 1 noisier or over-sharpened. LPIPS would need VGG weights this
     project cannot ship; the ratio needs none. Borders (2 px) are left out so the padding does
@@ -288,7 +288,7 @@ def sharpness_ratio(pred: Tensor, gt: Tensor) -> Tensor:
 
 
 # ----------------------------------------------------------------------------------------------
-# Edge precision / recall (issue #28)
+# Edge precision / recall
 
 EDGE_BLUR_SIGMA = 1.0    # Gaussian pre-blur of the luminance, pixels
 EDGE_PERCENTILE = 90.0   # the high threshold: this percentile of the photo's gradient magnitude ...

@@ -14,7 +14,7 @@ or decades on a log axis, unless ``xticks`` gives ``[(value, label), ...]`` expl
 axes: put the categories at 0, 1, 2, ... and label them). Text is OpenCV's Hershey font, ASCII only.
 
     from pipelines.evaluation.plots import line_plot
-    line_plot("out/psnr.png", {"model": ([0, 45, 90], [24.1, 22.0, 21.3])}, "Roll", "degrees", "PSNR (dB)")
+    line_plot("psnr.png", {"model": ([0, 45, 90], [24.1, 22.0, 21.3])}, "Roll", "degrees", "PSNR (dB)")
 """
 
 from __future__ import annotations

@@ -25,19 +25,11 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import Tensor
 
-from pipelines.render.pose_math import as_numpy as _np
-from pipelines.render.pose_math import as_tensor as _out
-from pipelines.render.pose_math import centres_of as _centres
-from pipelines.render.pose_math import w2c_from as _w2c_from
 from pipelines.render.support import MAX_SPACINGS, FrameSupport, capture_geometry, frame_support
-from pipelines.render.trajectories import (
-    capture_order,
-    classify_layout,
-    interpolate,
-    look_at_point,
-    look_at_w2c,
-    world_up,
-)
+from pipelines.render.trajectories import capture_order, classify_layout, interpolate
+from pointweave import poses
+from pointweave.poses import as_numpy as _np
+from pointweave.poses import as_tensor as _out
 
 __all__ = ["ORBIT_MAX_GAP_DEG", "auto_path", "azimuth_gap_deg", "dolly", "coverage_orbit", "path_through"]
 
@@ -74,9 +66,9 @@ def _median_K(K: np.ndarray, frames: int) -> np.ndarray:
 def ring_up(w2c: np.ndarray) -> np.ndarray:
     """The axis of a ring of cameras: the normal of the plane their centres span when they span
     one (third singular value under a quarter of the second), signed like the cameras' mean up;
-    else :func:`~pipelines.render.trajectories.world_up` (camera x axes are horizontal)."""
-    C = _centres(w2c)
-    up = _np(world_up(w2c))
+    else :func:`~pointweave.poses.world_up` (camera x axes are horizontal)."""
+    C = poses.centres(w2c)
+    up = poses.world_up(w2c)
     if len(C) >= 3:
         sv, vt = np.linalg.svd(C - C.mean(0))[1:]
         if sv[1] > 0 and sv[2] < 0.25 * sv[1]:
@@ -88,9 +80,9 @@ def ring_up(w2c: np.ndarray) -> np.ndarray:
 
 def _ring_frame(w2c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Look-at centre, up, two horizontal axes ``a, b`` and each camera's azimuth (radians)."""
-    centre = _np(look_at_point(w2c))
+    centre = poses.look_at_point(w2c)
     up = ring_up(w2c)
-    offsets = _centres(w2c) - centre
+    offsets = poses.centres(w2c) - centre
     horizontal = offsets - (offsets @ up)[:, None] * up
     a = horizontal.mean(0) if np.linalg.norm(horizontal.mean(0)) > 1e-9 else horizontal[0]
     if np.linalg.norm(a) < 1e-9:
@@ -118,7 +110,7 @@ def coverage_orbit(w2c_keys, K_keys, frames: int, harmonics: int = 2) -> tuple[T
     azimuth, turns the way the capture does, and stops one step short of closing the loop."""
     w2c, K = _np(w2c_keys), _np(K_keys)
     centre, up, (a, b), az = _ring_frame(w2c)
-    offsets = _centres(w2c) - centre
+    offsets = poses.centres(w2c) - centre
     height = offsets @ up
     radius = np.linalg.norm(offsets - height[:, None] * up, axis=-1)
     order = min(harmonics, max(0, (len(az) - 1) // 2))
@@ -137,14 +129,14 @@ def coverage_orbit(w2c_keys, K_keys, frames: int, harmonics: int = 2) -> tuple[T
     r = np.maximum(design(theta) @ coef_r, 1e-6)
     h = design(theta) @ coef_h
     eyes = centre + r[:, None] * (np.cos(theta)[:, None] * a + np.sin(theta)[:, None] * b) + h[:, None] * up
-    return look_at_w2c(eyes, np.broadcast_to(centre, eyes.shape), up), _out(_median_K(K, frames))
+    return _out(poses.look_at_w2c(eyes, np.broadcast_to(centre, eyes.shape), up)), _out(_median_K(K, frames))
 
 
 def dolly(w2c_keys, K_keys, frames: int, spacing: float) -> tuple[Tensor, Tensor]:
     """A straight move along the centres' principal line, :data:`EXTEND_SPACINGS` beyond both ends,
     in the cameras' mean orientation; moves the way the capture moved."""
     w2c, K = _np(w2c_keys), _np(K_keys)
-    C = _centres(w2c)
+    C = poses.centres(w2c)
     mean = C.mean(0)
     _, _, vt = np.linalg.svd(C - mean)
     axis = vt[0]
@@ -154,13 +146,13 @@ def dolly(w2c_keys, K_keys, frames: int, spacing: float) -> tuple[Tensor, Tensor
     lo, hi = s.min() - EXTEND_SPACINGS * spacing, s.max() + EXTEND_SPACINGS * spacing
     ts = lo + (hi - lo) * eased_positions(frames)
     R = Rotation.from_matrix(w2c[:, :3, :3]).mean().as_matrix()
-    return _out(_w2c_from(np.repeat(R[None], frames, 0), mean + ts[:, None] * axis)), _out(_median_K(K, frames))
+    return _out(poses.w2c_from(np.repeat(R[None], frames, 0), mean + ts[:, None] * axis)), _out(_median_K(K, frames))
 
 
 def _pose_distance(w2c: np.ndarray) -> np.ndarray:
     """``(N, N)`` pose distance: centre distance plus rotation angle, a 180° turn counting like the
     whole capture extent (so pure rotations still order)."""
-    C = _centres(w2c)
+    C = poses.centres(w2c)
     extent = max(float(np.linalg.norm(C - C.mean(0), axis=-1).max()) * 2, 1e-9)
     R = Rotation.from_matrix(w2c[:, :3, :3])
     angle = np.stack([(R * R[i].inv()).magnitude() for i in range(len(w2c))])
@@ -250,7 +242,7 @@ def _smooth(w2c: np.ndarray, sigma_keys: float) -> np.ndarray:
     if n < 3 or sigma_keys <= 0:
         return w2c.copy()
     idx = np.arange(n, dtype=np.float64)
-    C = _centres(w2c)
+    C = poses.centres(w2c)
     R = Rotation.from_matrix(w2c[:, :3, :3])
     out_R, out_C = [], []
     for i in range(n):
@@ -265,7 +257,7 @@ def _smooth(w2c: np.ndarray, sigma_keys: float) -> np.ndarray:
         w /= w.sum()
         out_C.append(w @ C)
         out_R.append(R.mean(weights=w).as_matrix())
-    return _w2c_from(np.stack(out_R), np.stack(out_C))
+    return poses.w2c_from(np.stack(out_R), np.stack(out_C))
 
 
 def path_through(w2c_keys, K_keys, frames: int, spacing: float, order: np.ndarray | None = None,
@@ -277,13 +269,13 @@ def path_through(w2c_keys, K_keys, frames: int, spacing: float, order: np.ndarra
     order = path_order(w2c) if order is None else np.asarray(order)
     w2c, K = w2c[order], K[order]
     if max_fraction is not None:
-        first, last = supported_run(_centres(w2c), spacing, max_fraction)
+        first, last = supported_run(poses.centres(w2c), spacing, max_fraction)
         w2c, K = w2c[first:last + 1], K[first:last + 1]
     n = len(w2c)
     if n == 1:
         return _out(np.repeat(w2c, frames, 0)), _out(np.repeat(K, frames, 0))
     smooth = _smooth(w2c, sigma_keys=max(0.0, n / (2.0 * MAX_PATH_KEYS)))
-    C = _centres(smooth)
+    C = poses.centres(smooth)
     ends = []
     for end, inner in ((0, min(1, n - 1)), (n - 1, max(n - 2, 0))):
         direction = C[end] - C[inner]
@@ -311,7 +303,7 @@ def path_through(w2c_keys, K_keys, frames: int, spacing: float, order: np.ndarra
 
 
 def _is_line(w2c: np.ndarray) -> bool:
-    C = _centres(w2c)
+    C = poses.centres(w2c)
     if len(C) < 3:
         return False
     sv = np.linalg.svd(C - C.mean(0), compute_uv=False)

@@ -4,13 +4,15 @@ error type, and the checks that refuse an unusable option before any slow stage.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Literal, get_args
 
 import numpy as np
 
 from pipelines.render.context_choice import DEFAULT_MARGIN, TRANSITIONS
 from pipelines.render.frame_sinks import OUTPUT_FORMATS
+from pipelines.sizes import size_type
 from pointweave.errors import PointWeaveError
+from pointweave.options import DECODER_PRECISIONS, DecoderPrecision, RefineLevel
 
 __all__ = [
     "BYTES_PER_PIXEL_CANDIDATE",
@@ -19,20 +21,29 @@ __all__ = [
     "FlythroughConfig",
     "FlythroughError",
     "MAX_KEYS",
+    "OutputFormat",
     "PER_FRAME_CONTEXT",
     "SIZE_MULTIPLE",
     "TRAJECTORY_KINDS",
+    "TrajectoryKind",
+    "Transition",
     "check_options",
 ]
 
-TRAJECTORY_KINDS = ("auto", "interpolate", "orbit", "spiral")
+#: The named trajectories; ``FlythroughConfig.trajectory`` also takes a camera path file.
+TrajectoryKind = Literal["auto", "interpolate", "orbit", "spiral"]
+TRAJECTORY_KINDS: tuple[str, ...] = get_args(TrajectoryKind)
+#: How a context switch is drawn: ``auto`` picks one of :data:`pipelines.render.context_choice.TRANSITIONS`.
+Transition = Literal["auto", "union", "crossfade"]
+#: What the video is written as: an H.264 MP4 or a folder of PNG frames.
+OutputFormat = Literal["mp4", "images"]
 DEFAULT_FPS = 30.0
-PER_FRAME_CONTEXT = 2  # views per set with per-frame context: the model is trained on 2 (measured: see README)
+PER_FRAME_CONTEXT = 2  # views per set with per-frame context: the model is trained on 2
 ENCODE_LONG_SIDE = 256  # the paper's working size; encoding cost grows with the pixel count
 SIZE_MULTIPLE = 8  # stride 4, and even 1/4-resolution grids for the backbone's 2x2 windows
 MAX_KEYS = 12  # interpolating more keys than this makes a jittery path on dense captures
-# Peak-RSS growth of one render chunk per target pixel and candidate, measured on the cpu preset
-# (C = 32, R = 8) as ≈ 500 bytes (chunk 4096 vs 16384 at K = 20: +110 MB); doubled for margin.
+# Peak-RSS growth of one render chunk per target pixel and candidate, on the cpu preset (C = 32, R = 8),
+# doubled for margin.
 BYTES_PER_PIXEL_CANDIDATE = 1_000
 
 
@@ -40,84 +51,117 @@ class FlythroughError(PointWeaveError):
     """A fly-through input or option that cannot be used."""
 
 
-@dataclass
+def _check_budget(text: str) -> None:
+    from pointweave.model.budget import parse_budget
+
+    parse_budget(text)
+
+
+def _check_agreement(text: str) -> None:
+    from pointweave.pretrained import parse_agreement
+
+    parse_agreement(text)
+
+
+def _flag(**spec) -> dict:
+    """``field(metadata=...)``: how :mod:`pipelines.cli.from_config` spells the field as a flag."""
+    return {"metadata": spec}
+
+
+@dataclass(frozen=True)
 class FlythroughConfig:
-    """Options of one fly-through (the CLI's flags, typed).
+    """Options of one fly-through or ``pointweave render`` (the CLI's flags, typed). Each field's docstring
+    is its flag's ``--help``. What the job reports to while it runs (a per-frame callback, ingest options)
+    are arguments of :func:`pipelines.render.flythrough.run_flythrough`, not options here."""
 
-    Attributes:
-        frames: number of video frames (ignored when ``trajectory`` is a file, which fixes them).
-        fps: video frame rate; None: a camera path file's own ``fps``, else :data:`DEFAULT_FPS`.
-        size: ``(H, W)`` of the video; default: ``encode_size``.
-        encode_size: ``(H, W)`` the context views are encoded at; default: ``size`` scaled to a
-            long side of at most 256 (multiples of 8), else the first context view's size capped
-            at a long side of 256.
-        context: views per context set (2-8); default :data:`PER_FRAME_CONTEXT` with per-frame
-            context, :func:`pipelines.render.frame_context.default_context_count` with ``fixed_context``.
-        fixed_context: encode one set of views (chosen to cover the Scene) for the whole video
-            instead of the views that serve each frame: one encode, the fastest, but frames far
-            from those views are worse.
-        blend: width of the transition round a context switch, in capture spacings of camera
-            motion (0: switch hard).
-        transition: ``"union"`` (render the switch from both sets' union of views), ``"crossfade"``
-            (blend the two sets' renders) or ``"auto"`` (union except around an object; see
-            :func:`pipelines.render.frame_context.resolve_transition` and
-            :mod:`pipelines.render.context_choice`).
-        output_format: ``mp4`` (H.264) or ``images`` (a folder of PNG frames).
-        K: candidates per ray (default: the preset's).
-        chunk: target pixels per render chunk (default: from ``memory_budget_mb``).
-        memory_budget_mb: what the per-pixel render stages may hold at once.
-        trajectory: ``auto``/``interpolate``/``orbit``/``spiral`` or a ``camera_path.json`` /
-            ``cameras.json`` file in the input world.
-        preset, checkpoint, untrained, device: the model (see :func:`pointweave.pretrained.load_model`).
-        point_budget: a named point budget (:data:`pointweave.model.budget.BUDGET_SETTINGS`) applied at
-            encode time instead of the preset's default; None keeps the preset's.
-        k_min: adaptive K per pixel (``PointWeave.render(k_min=...)``); None keeps the preset's.
-        decoder_precision: ``"float32"``/``"bfloat16"`` (:class:`pointweave.options.RenderOptions`); None: float32.
-        refine: depth refinement level against the scene's other photos (``--refine``); None: the preset's.
-        agreement: ``"off"`` or a log-depth tolerance of the cross-view agreement filter; None: the preset's.
-        contact_frames: frames on the contact sheet.
-        crf: x264 quality (lower is better).
-        ply: also export the encoded points to this PLY (see :mod:`pointweave.ply`).
-        scene_dir: where an ingested Scene goes (default ``<video stem>_scene`` beside the video).
-        reingest: ingest again even if ``scene_dir`` already holds this input's Scene.
-        overwrite: replace existing outputs.
-        progress: show progress bars.
-        seed: seed of the untrained model's random weights.
-    """
-
-    frames: int = 120
-    fps: float | None = None  # None: a camera path file's own rate, else DEFAULT_FPS
-    size: tuple[int, int] | None = None
-    encode_size: tuple[int, int] | None = None
-    context: int | None = None
+    frames: int = field(default=120, **_flag(range=(2, 100_000)))
+    """frames of the video (default 120; a camera path file fixes its own)"""
+    fps: float | None = field(default=None, **_flag(range=(0, 240), low_open=True))
+    """frames per second (default: a camera_path.json's own, else 30)"""
+    size: tuple[int, int] | None = field(default=None, **_flag(type=size_type(), metavar="WxH"))
+    """video size (default: the encode size)"""
+    encode_size: tuple[int, int] | None = field(default=None, **_flag(
+        type=size_type(minimum=16, multiple=SIZE_MULTIPLE), metavar="WxH"))
+    """size the context views are encoded at, multiples of 8 (default: the video size scaled to a long side of
+    at most 256, else the first context view's, long side 256)"""
+    context: int | None = field(default=None, **_flag(range=(2, 8), metavar="N"))
+    """views per context set (2-8; default: 2 per frame; with --fixed-context or for export-ply 4 around an
+    object, 3 forward-facing)"""
     fixed_context: bool = False
-    blend: float = DEFAULT_MARGIN
-    transition: str = "auto"
-    output_format: str = "mp4"
-    K: int | None = None
-    chunk: int | None = None
-    memory_budget_mb: float = 1024.0
-    trajectory: str = "auto"
+    """encode one set of views for the whole video (fastest; frames far from those views get worse) instead of
+    the views that serve each frame"""
+    blend: float = field(default=DEFAULT_MARGIN, **_flag(range=(0, 100), metavar="SPACINGS"))
+    """transition width round a change of context set, in capture spacings of camera motion (default 1; 0
+    switches hard, fastest)"""
+    transition: Transition = "auto"
+    """union: frames at a switch render from both sets' views together, so nothing is drawn twice; crossfade:
+    blend the two sets' renders; auto (default): union except around an object"""
+    output_format: OutputFormat = "mp4"
+    """mp4 (H.264, default) or images: one PNG per frame (frame_00000.png, ...) in the folder -o names"""
+    K: int | None = field(default=None, **_flag(range=(1, 512)))
+    """candidate points per ray, 1-512 (default: the preset's, 20; more than the scene's points is clamped,
+    with a warning)"""
+    chunk: int | None = field(default=None, **_flag(range=(16, 2**24)))
+    """pixels per render chunk (default: from the memory budget)"""
+    memory_budget_mb: float = field(default=1024.0, **_flag(flags="--memory-budget", range=(16, 2**20),
+                                                            metavar="MB"))
+    """memory the per-pixel render stages and the cache of encoded context sets may hold (default 1024 MB)"""
+    trajectory: TrajectoryKind | str = "auto"
+    """auto, interpolate, orbit, spiral, or a camera_path.json / cameras.json (input world)"""
     preset: str | None = None
+    """model preset (default: the checkpoint's, else cpu-sparse, the shipped default; cpu: the stage-5
+    weights, without the SfM-point input)"""
     checkpoint: str | None = None
+    """weights from `pointweave train` (default: pointweave/weights/<preset>.pt when shipped)"""
     untrained: bool = False
+    """no trained weights yet: run with seeded random weights (plumbing check only)"""
     device: str = "cpu"
-    point_budget: str | None = None
-    k_min: int | None = None
-    decoder_precision: str | None = None
-    refine: str | None = None
-    agreement: str | None = None
-    contact_frames: int = 8
-    crf: int = 18
+    """cpu, cuda or cuda:N (default cpu)"""
+    point_budget: str | None = field(default=None, **_flag(check=_check_budget, metavar="NAME"))
+    """points kept at encode time: stride4, stride8, merge, merge+conf, adaptive, or MODE:key=value,...
+    (default: the preset's; 'adaptive' thins to stride 8 where the photos are uniform)"""
+    k_min: int | None = field(default=None, **_flag(range=(0, 512), metavar="N"))
+    """adaptive K per pixel: pixels with few points nearby attend over as few as N candidates (0: a fixed K
+    everywhere; default: the preset's)"""
+    decoder_precision: DecoderPrecision | None = None
+    """bfloat16: the decoder under bfloat16 autocast, for GPUs and CPUs with native bfloat16 (close to float32,
+    not equal; time it with `pointweave bench --decoder-precisions`); default float32"""
+    refine: RefineLevel | None = None
+    """refine each context view's depth against the scene's other photos before rendering (off: the
+    feed-forward points; default: the preset's)"""
+    agreement: str | None = field(default=None, **_flag(check=_check_agreement, metavar="TOL|off"))
+    """drop points another context view sees through by more than TOL in log depth (off: keep every point;
+    default: the preset's)"""
+    contact_frames: int = field(default=8, **_flag(range=(1, 64)))
+    """frames on the contact sheet (default 8)"""
+    crf: int = field(default=18, **_flag(range=(0, 51)))
+    """x264 quality 0-51, lower is better (default 18)"""
     ply: str | None = None
+    """also export the encoded points to this PLY"""
     scene_dir: str | None = None
+    """where an ingested Scene is written (default: <output stem>_scene beside the output)"""
     reingest: bool = False
+    """ingest again even if --scene-dir holds this input"""
     overwrite: bool = False
+    """replace existing outputs (default: refuse when one exists)"""
     progress: bool = True
-    seed: int = 0
-    adapt_seconds: float = 0.0          # > 0: per-scene adaptation (pipelines.training.adapt) before encoding
-    ingest_options: dict[str, Any] = field(default_factory=dict)
-    on_frame: Any = None                # on_frame(done, total) as each frame is rendered (the viewer's progress)
+    """progress bars and progress lines on stderr (the CLI's --quiet turns them off)"""
+    seed: int = field(default=0, **_flag(range=(0, 2**32 - 1)))
+    """seed of the --untrained random weights"""
+    adapt_seconds: float = field(default=0.0, **_flag(range=(0, 86400), metavar="N"))
+    """fine-tune the model on this scene's own photos for N seconds before encoding (slower, more accurate; see
+    `pointweave adapt`)"""
+
+    def __post_init__(self) -> None:
+        # the named choices, refused here rather than after the scene is ingested and the model loaded
+        choices = (("--transition", self.transition, get_args(Transition)),
+                   ("--output-format", self.output_format, OUTPUT_FORMATS),
+                   ("--decoder-precision", self.decoder_precision, (None, *DECODER_PRECISIONS)),
+                   ("--refine", self.refine, (None, *get_args(RefineLevel))),)
+        for option, value, valid in choices:
+            if value not in valid:
+                names = ", ".join(str(v) for v in valid if v is not None)
+                raise FlythroughError(f"{option} must be one of {names}, got {value!r}")
 
 
 def context_too_large(scene, views: int) -> FlythroughError:

@@ -18,7 +18,7 @@ A and the other set B (``N + 1`` views), U weighing ``2w``: at the swap U alone 
 sides, away from it A alone. The ``"crossfade"`` transition instead blends the renders of A and B
 (B weighing ``w``): where A and B disagree on depth that blend draws the object twice, half
 transparent, at every switch, while A ⊂ U, so the blended renders disagree only by one view's
-points, and the frame at the swap is one render (measured in ``scripts/flythrough_fidelity.py``
+points, and the frame at the swap is one render (measured in ``benchmarks/flythrough_fidelity.py``
 ``--modes per-frame crossfade``). Either way the weights vary continuously with the camera, so a
 smooth path gives a smooth video.
 
@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch import Tensor
 
-from pipelines.render.pose_math import as_numpy as _np
-from pipelines.render.pose_math import centres_of, forwards_of
 from pipelines.render.support import capture_geometry
+from pointweave import poses
 from pointweave.normalize import MIN_RELATIVE_BASELINE
+from pointweave.poses import as_numpy as _np
 
 __all__ = ["BEHIND_PENALTY", "TRANSITIONS", "ContextPlan", "FrameContext", "PointSetCache", "fixed_plan",
            "plan_context", "point_set_bytes", "view_costs", "scene_depth"]
@@ -61,7 +61,7 @@ def scene_depth(w2c, near: np.ndarray | None = None, far: np.ndarray | None = No
         ok = np.isfinite(near) & np.isfinite(far) & (near > 0) & (far > near)
         if ok.any():
             return float(np.median(np.sqrt(near[ok] * far[ok])))
-    C, d = centres_of(w2c), forwards_of(w2c)
+    C, d = poses.centres(w2c), poses.forwards(w2c)
     spacing = capture_geometry(w2c).spacing
     if len(C) >= 2:
         P = np.eye(3) - d[:, :, None] * d[:, None, :]
@@ -78,8 +78,8 @@ def view_costs(camera_w2c, capture_w2c, depth: float) -> np.ndarray:
     """``(F, N)`` cost of every capture view ``(N, 4, 4)`` for every camera ``(F, 4, 4)`` (module docstring)."""
     cam = _np(camera_w2c).reshape(-1, 4, 4)
     cap = _np(capture_w2c)
-    dist = np.linalg.norm(centres_of(cam)[:, None] - centres_of(cap)[None], axis=-1)
-    cos = np.clip(forwards_of(cam) @ forwards_of(cap).T, -1.0, 1.0)
+    dist = np.linalg.norm(poses.centres(cam)[:, None] - poses.centres(cap)[None], axis=-1)
+    cos = np.clip(poses.forwards(cam) @ poses.forwards(cap).T, -1.0, 1.0)
     return dist / max(depth, 1e-12) + np.arccos(cos) + np.where(cos < 0.0, BEHIND_PENALTY, 0.0)
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pipelines.render.camera_files import save_cameras_json
 from pipelines.render.config import FlythroughConfig
 from pipelines.render.context_choice import ContextPlan, PointSetCache
 from pipelines.render.context_render import ContextRenderer
@@ -48,7 +50,6 @@ from pipelines.render.outputs import check_request, output_paths
 from pipelines.render.path_cameras import PathCameras, frame_rate, scene_cameras, trajectory_cameras
 from pipelines.render.report import finish_summary, frame_step_summary, new_stages
 from pipelines.render.support import CaptureGeometry, FrameSupport, capture_geometry, frame_support, save_support_png
-from pipelines.render.trajectories import save_cameras_json
 from pipelines.render.video import nearest_photo_sheet, save_contact_sheet
 from pointweave.normalize import Similarity
 from pointweave.options import RenderOptions
@@ -98,10 +99,10 @@ def plan_route(enc: Encoded, cfg: FlythroughConfig, support_png: Path) -> Route:
     return Route(path, capture, support, context_plan(enc, path.w2c, key_w2c, cfg))
 
 
-def render_video(enc: Encoded, route: Route, cfg: FlythroughConfig, video: Path, stages: dict[str, float]
-                 ) -> FrameRun:
-    """Every frame of the route from its context set(s), streamed into ``video``; the encodes done
-    inside the loop are booked as encode time."""
+def render_video(enc: Encoded, route: Route, cfg: FlythroughConfig, video: Path, stages: dict[str, float],
+                 on_frame: Callable[[int, int], None] | None = None) -> FrameRun:
+    """Every frame of the route from its context set(s), streamed into ``video`` (``on_frame(done, total)``
+    after each); the encodes done inside the loop are booked as encode time."""
     path, plan = route.path, route.plan
     device = resolve_device(cfg.device)
     knn_k, chunk = render_settings(enc.model, torch.device(device).type, path.size, cfg)
@@ -115,7 +116,7 @@ def render_video(enc: Encoded, route: Route, cfg: FlythroughConfig, video: Path,
     steps: list[float] = []  # mean |frame - previous frame|: popping shows as a peak at a switch
     frames = stepped_frames(renderer, plan, first, path.w2c, path.K, path.size, steps)
     sink = open_sink(video, cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
-    kept, kept_idx = stream_frames(counted(frames, cfg.on_frame, path.frames), path.frames, sink,
+    kept, kept_idx = stream_frames(counted(frames, on_frame, path.frames), path.frames, sink,
                                    cfg.contact_frames, cfg.progress, stages)
     stages["render"] = max(0.0, stages["render"] + probe_s - renderer.encode_s)
     stages["encode"] += renderer.encode_s
@@ -153,24 +154,30 @@ def flythrough_summary(source, enc: Encoded, route: Route, run: FrameRun, cfg: F
         "device": cfg.device, "K": renderer.knn_k, "chunk": renderer.chunk,
         "model_render_stages_s": renderer.model_timings,
         "outputs": {k: str(v) for k, v in paths.items()} | ({"ply": str(cfg.ply)} if cfg.ply else {}),
-        "config": {k: v for k, v in asdict(cfg).items() if k not in ("ingest_options", "on_frame")},
+        "config": asdict(cfg),
     }
 
 
-def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: FlythroughConfig) -> dict:
-    """The whole fly-through (see the module docstring). Returns the summary written to
-    ``<video>_timings.json``: stage seconds, sizes, context sets and cache, support, trajectory, model."""
+def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: FlythroughConfig, *,
+                   on_frame: Callable[[int, int], None] | None = None,
+                   ingest_options: dict[str, Any] | None = None) -> dict:
+    """The whole fly-through (see the module docstring). ``on_frame(done, total)`` runs as each frame is
+    rendered (a viewer's progress; raising KeyboardInterrupt there stops the job and removes its partial
+    outputs); ``ingest_options`` go to the importer when ``source`` needs ingesting. Returns the summary
+    written to ``<video>_timings.json``: stage seconds, sizes, context sets and cache, support, trajectory,
+    model."""
     t_start = time.perf_counter()
     paths = check_request(output, cfg, with_ply=True)
     stages = new_stages()
     video = paths["video"]
     scene_dir = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")
-    enc = encode_input(source, cfg, scene_dir, stages, encode=cfg.fixed_context or bool(cfg.ply))
+    enc = encode_input(source, cfg, scene_dir, stages, encode=cfg.fixed_context or bool(cfg.ply),
+                       ingest_options=ingest_options)
     t0 = time.perf_counter()
     route = plan_route(enc, cfg, paths["support"])
     cfg = replace(cfg, fps=frame_rate(cfg, route.path.kind, route.path.frames))
     stages["trajectory"] = time.perf_counter() - t0
-    run = render_video(enc, route, cfg, video, stages)
+    run = render_video(enc, route, cfg, video, stages, on_frame)
     write_side_files(enc, route, run, paths)
     if cfg.ply:
         t0 = time.perf_counter()
@@ -184,7 +191,8 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
 
 def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor, out_size: tuple[int, int],
                    video: Path, cfg: FlythroughConfig, stages: dict[str, float],
-                   options: RenderOptions | None = None) -> dict[str, Any]:
+                   options: RenderOptions | None = None,
+                   on_frame: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Render every camera from one PointSet into ``video``, then its contact sheet and cameras JSON
     (``pointweave render``: points without their photos)."""
     paths = output_paths(video, cfg.output_format)
@@ -193,7 +201,7 @@ def render_outputs(model, points, similarity: Similarity, w2c: Tensor, K: Tensor
     frames = render_frames(model, points, w2c, K, out_size, knn_k=knn_k, chunk=chunk, timings=model_timings,
                            options=options)
     sink = open_sink(paths["video"], cfg.output_format, cfg.fps, cfg.crf, cfg.overwrite)
-    kept, _ = stream_frames(counted(frames, cfg.on_frame, w2c.shape[0]), w2c.shape[0], sink, cfg.contact_frames,
+    kept, _ = stream_frames(counted(frames, on_frame, w2c.shape[0]), w2c.shape[0], sink, cfg.contact_frames,
                             cfg.progress, stages)
     save_contact_sheet(paths["contact"], kept, cols=min(4, len(kept)), overwrite=True)
     save_cameras_json(paths["cameras"], w2c, K, out_size, similarity=similarity)
@@ -215,8 +223,10 @@ def key_cameras_of_points(points, info, out_size: tuple[int, int], scene_path) -
 
 
 def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: FlythroughConfig,
-               scene_path: str | os.PathLike | None = None) -> dict:
-    """`pointweave render --points points.ply`: the fly-through's back half from a saved point set.
+               scene_path: str | os.PathLike | None = None, *,
+               on_frame: Callable[[int, int], None] | None = None) -> dict:
+    """`pointweave render --points points.ply`: the fly-through's back half from a saved point set
+    (``on_frame`` as in :func:`run_flythrough`).
 
     Trajectory keys are the Scene's cameras (``scene_path``, else the one the sidecar names when it
     is still there, exactly as the fly-through used), else the context cameras stored with the points.
@@ -240,7 +250,7 @@ def run_render(points_path: str | os.PathLike, output: str | os.PathLike, cfg: F
     cfg = replace(cfg, fps=frame_rate(cfg, kind, w2c.shape[0]))
     stages["trajectory"] = time.perf_counter() - t0
     render_info = render_outputs(model, points, info.similarity, w2c, K, out_size, paths["video"], cfg, stages,
-                                 options=model_info.options)
+                                 options=model_info.options, on_frame=on_frame)
     summary = {
         "points_file": str(points_path), "keys": keys_from, "video_size": list(out_size), "frames": int(w2c.shape[0]),
         "fps": cfg.fps, "trajectory": kind, "points": int(points.num_points), "model": model_info.to_dict(),

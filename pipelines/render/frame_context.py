@@ -46,12 +46,9 @@ def context_plan(enc, w2c: Tensor, key_w2c: Tensor, cfg: FlythroughConfig) -> Co
 def resolve_transition(transition: str, capture_w2c: Tensor) -> str:
     """``"auto"``: ``"union"`` for forward-facing and walk-through captures, ``"crossfade"`` around an object.
 
-    Measured with ``scripts/flythrough_fidelity.py --modes union crossfade`` (shipped weights, frames at
-    held-out photos, 2 views per set; union − crossfade, PSNR): desk_corner (forward) +0.67 dB, SSIM 0.897 ->
-    0.918, visibly free of the doubled laptop and penguin. Around objects it is mixed: templeRing +0.28,
-    fountain_p11 +0.02, otter −0.09, fox −0.13, templeSparseRing −0.17 dB (SSIM never lower), and on the
-    sparse ring the union's frames step more at a switch than elsewhere (tests/test_per_frame_context.py),
-    so objects keep the cross-fade.
+    Chosen with ``benchmarks/flythrough_fidelity.py --modes union crossfade`` (docs/results.md): the union
+    removes the doubles of forward-facing captures; around objects it is mixed and the union's frames step
+    more at a switch than elsewhere (tests/render/test_per_frame_context.py), so objects keep the cross-fade.
     """
     if transition != "auto":
         return transition

@@ -132,13 +132,15 @@ class Encoded:
 
 
 def prepare_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
-                  stages: dict[str, float]) -> tuple[Scene, Any, Any, str]:
-    """Ingest if needed, load (and optionally adapt) the model: ``(scene, model, info, how)``."""
+                  stages: dict[str, float], ingest_options: dict[str, Any] | None = None
+                  ) -> tuple[Scene, Any, Any, str]:
+    """Ingest if needed (with the importer's ``ingest_options``), load (and optionally adapt) the model:
+    ``(scene, model, info, how)``."""
     from pointweave.pretrained import load_model
 
     device = resolve_device(cfg.device)
     check_options(cfg)
-    scene, stages["ingest"], how = resolve_scene(source, scene_dir, cfg.reingest, cfg.progress, cfg.ingest_options)
+    scene, stages["ingest"], how = resolve_scene(source, scene_dir, cfg.reingest, cfg.progress, ingest_options or {})
     if len(scene) < 2:
         raise FlythroughError(f"{scene.path}: has {len(scene)} view; PointWeave needs at least 2")
     say(cfg.progress, f"scene {scene.root}: {len(scene)} views ({how}"
@@ -174,14 +176,15 @@ def _path_frame(scene: Scene, context: list[int]) -> tuple[Similarity, float | N
 
 
 def encode_input(source: str | os.PathLike, cfg: FlythroughConfig, scene_dir: Path,
-                 stages: dict[str, float], encode: bool = True) -> Encoded:
+                 stages: dict[str, float], encode: bool = True,
+                 ingest_options: dict[str, Any] | None = None) -> Encoded:
     """Ingest if needed, load the model, choose the covering context set and its normalization
     (the path frame) and, with ``encode``, encode it (``export-ply``, ``--fixed-context``, ``--ply``)."""
     from ingest.select import select_context
     from pointweave.model.refine import support_count
     from pointweave.views import prepare_with_support
 
-    scene, model, info, how = prepare_input(source, cfg, scene_dir, stages)
+    scene, model, info, how = prepare_input(source, cfg, scene_dir, stages, ingest_options)
     t0 = time.perf_counter()
     V = cfg.context or default_context_count(scene)
     if V > len(scene):

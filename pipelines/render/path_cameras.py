@@ -12,16 +12,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pipelines.render.camera_files import CameraPathError, load_camera_path, load_cameras_json, trajectory_fps
 from pipelines.render.config import DEFAULT_FPS, MAX_KEYS, TRAJECTORY_KINDS, FlythroughConfig, FlythroughError
-from pipelines.render.trajectories import (
-    CameraPathError,
-    interpolate,
-    load_camera_path,
-    load_cameras_json,
-    orbit,
-    spiral,
-    trajectory_fps,
-)
+from pipelines.render.trajectories import interpolate, orbit, spiral
 from pointweave.normalize import Similarity
 from pointweave.scene import Scene
 from pointweave.views import fit_intrinsics

@@ -22,8 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipelines.render.pose_math import as_numpy as _np
-from pipelines.render.pose_math import centres_of, forwards_of
+from pointweave import poses
+from pointweave.poses import as_numpy as _np
 
 __all__ = ["CaptureGeometry", "FrameSupport", "MAX_ANGLE_DEG", "MAX_SPACINGS", "capture_geometry", "frame_support",
            "support_image", "save_support_png"]
@@ -55,7 +55,7 @@ def capture_geometry(w2c) -> CaptureGeometry:
     spacing falls back to 1 (a distance then reads in the frame's own units).
     """
     w2c = _np(w2c)
-    centres = centres_of(w2c)
+    centres = poses.centres(w2c)
     spacing = 1.0
     if len(centres) > 1:
         dist = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
@@ -66,7 +66,7 @@ def capture_geometry(w2c) -> CaptureGeometry:
         nearest = nearest[np.isfinite(nearest)]
         if nearest.size:
             spacing = float(np.median(nearest))
-    return CaptureGeometry(centres, forwards_of(w2c), spacing)
+    return CaptureGeometry(centres, poses.forwards(w2c), spacing)
 
 
 @dataclass
@@ -109,10 +109,10 @@ class FrameSupport:
 def frame_support(path_w2c, capture: CaptureGeometry) -> FrameSupport:
     """Support of each path camera ``(F, 4, 4)`` against ``capture`` (same frame)."""
     path_w2c = _np(path_w2c)
-    centres = centres_of(path_w2c)
+    centres = poses.centres(path_w2c)
     dist = np.linalg.norm(centres[:, None] - capture.centres[None], axis=-1)
     nearest = dist.argmin(axis=1)
-    cos = np.einsum("fi,fi->f", forwards_of(path_w2c), capture.forwards[nearest])
+    cos = np.einsum("fi,fi->f", poses.forwards(path_w2c), capture.forwards[nearest])
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     return FrameSupport(nearest, dist[np.arange(len(nearest)), nearest] / capture.spacing, angle)
 
@@ -138,7 +138,7 @@ def support_image(capture: CaptureGeometry, path_w2c, support: FrameSupport, up=
     path_w2c = _np(path_w2c)
     axes = _top_axes(capture, None if up is None else _np(up))
     cap2 = capture.centres @ axes.T
-    path2 = centres_of(path_w2c) @ axes.T
+    path2 = poses.centres(path_w2c) @ axes.T
     everything = np.concatenate([cap2, path2])
     lo, hi = everything.min(0), everything.max(0)
     span = max(float((hi - lo).max()), 1e-9)

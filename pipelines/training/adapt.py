@@ -10,48 +10,80 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
 from torch import nn
 from tqdm import tqdm
 
+from pipelines.sizes import size_type
 from pipelines.training.data import SceneDataset, collate
 from pointweave.errors import PointWeaveError
 from pointweave.scene import Scene
 
-__all__ = ["AdaptConfig", "adapt", "PARAM_GROUPS", "trainable_parameters"]
+__all__ = ["AdaptConfig", "AdaptParams", "adapt", "PARAM_GROUPS", "trainable_parameters"]
 
+#: What adaptation fine-tunes: ``all``, ``renderer`` (the backbone's geometry fixed) or ``decoder``.
+AdaptParams = Literal["all", "renderer", "decoder"]
 # Which modules each choice fine-tunes. "renderer" keeps the backbone's geometry fixed and
 # adapts how points are read (point heads, attention, decoder).
-PARAM_GROUPS = {
+PARAM_GROUPS: dict[str, tuple[str, ...]] = {
     "all": ("backbone", "point_heads", "attention", "decoder"),
     "renderer": ("point_heads", "attention", "decoder"),
     "decoder": ("decoder",),
 }
+assert tuple(PARAM_GROUPS) == get_args(AdaptParams)
+
+
+def _unknown_params(choice) -> PointWeaveError:
+    return PointWeaveError(f"unknown --params {choice!r}; choose one of {', '.join(PARAM_GROUPS)}")
+
+
+def _flag(**spec) -> dict:
+    """``field(metadata=...)``: how :mod:`pipelines.cli.from_config` spells the field as a ``pointweave adapt``
+    flag."""
+    return {"metadata": spec}
 
 
 @dataclass
 class AdaptConfig:
-    seconds: float = 60.0
-    params: str = "all"
-    lr: float = 1e-4
-    size: tuple[int, int] = (128, 128)
+    """One adaptation run. Each flagged field's docstring is its ``pointweave adapt`` flag's ``--help``."""
+
+    seconds: float = field(default=60.0, **_flag(range=(0, 86400), low_open=True))
+    """time budget in seconds (default 60)"""
+    params: AdaptParams = "all"
+    """what to fine-tune: all, renderer (the backbone's geometry fixed) or decoder (default all)"""
+    lr: float = field(default=1e-4, **_flag(range=(0, 1), low_open=True))
+    """learning rate (AdamW, no weight decay)"""
+    size: tuple[int, int] = field(default=(128, 128), **_flag(type=size_type(), metavar="WxH"))
+    """training crop size"""
     batch_size: int = 1
+    """items per step"""
     num_context: int = 2
+    """context views per item"""
     gap: tuple[int, int] = (2, 4)
+    """context views span this many steps of the view order (min, max)"""
     holdout: list[int] = field(default_factory=list)
+    """view indices never used as context or target (for scoring)"""
     perceptual_weight: float = 0.05
+    """weight of the perceptual term of the loss (eq. 4)"""
     grad_clip: float = 1.0
+    """gradient-norm clip"""
     seed: int = 0
-    max_steps: int | None = None   # stop earlier than the time budget (tests, exact step counts)
+    """seed of the item draws"""
+    max_steps: int | None = field(default=None, **_flag(range=(1, 10**9)))
+    """stop after this many steps"""
+
+    def __post_init__(self) -> None:
+        if self.params not in PARAM_GROUPS:
+            raise _unknown_params(self.params)
 
 
 def trainable_parameters(model: nn.Module, choice: str) -> list[nn.Parameter]:
     """Parameters of the modules in ``PARAM_GROUPS[choice]``; the rest are frozen."""
     if choice not in PARAM_GROUPS:
-        raise PointWeaveError(f"unknown --params {choice!r}; choose one of {', '.join(PARAM_GROUPS)}")
+        raise _unknown_params(choice)
     prefixes = PARAM_GROUPS[choice]
     chosen = []
     for name, param in model.named_parameters():

@@ -1,9 +1,8 @@
-"""Validation / training split of the real captures in ``../shared/data/train`` (issue 17), by whole capture.
+"""Validation / training split of the project's real training captures, by whole capture.
 
-The captures are posed by ``scripts/ingest_train.py`` (the project's own pycolmap ingest) into
-``/work/cache/train_scenes/<capture>/``; its ``out/train_ingest/report.md`` has the per-capture
-registration table the choices below rest on. No photo of a ``VALIDATION`` capture is ever used for
-training. The real-data figures of issue 17 are on ``VALIDATION`` plus ``../shared/data``'s five sets
+The captures are posed by ``scripts/ingest_train.py`` (the project's own pycolmap ingest), which writes
+the per-capture registration table the choices below rest on. No photo of a ``VALIDATION`` capture is
+ever used for training. The real-data figures are on ``VALIDATION`` plus the five evaluation sets
 (Middlebury templeRing and templeSparseRing: object rings; fox: a phone video; LLFF fern:
 forward-facing; sacre_coeur: Flickr photos), so the validation set needs none of those kinds twice.
 

@@ -1,4 +1,4 @@
-"""SfM points as a training input: simulated for procedural items, thinned and dropped for all (issue #17).
+"""SfM points as a training input: simulated for procedural items, thinned and dropped for all.
 
 A backbone with ``sparse_depth_input`` must work with the points a real capture has, with fewer,
 and with none (a Scene without points, a user who turns them off). :class:`SparseDepthDataset`

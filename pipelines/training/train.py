@@ -24,7 +24,7 @@ import random
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -34,6 +34,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from pipelines.sizes import size_type
 from pointweave.atomic import atomic_file
 from pointweave.cameras import Cameras
 from pointweave.checkpoint import load_checkpoint, save_checkpoint
@@ -53,38 +54,75 @@ class TrainBatch(Protocol):
     context_depth: Tensor | None  # (B, V, H, W) ground-truth z-depth, if known
 
 
+def _flag(**spec) -> dict:
+    """``field(metadata=...)``: how :mod:`pipelines.cli.from_config` spells the field as a ``pointweave train`` flag."""
+    return {"metadata": spec}
+
+
 @dataclass
 class TrainConfig:
-    """Training recipe. Defaults are the CPU recipe; the paper's is noted per field."""
+    """Training recipe. Defaults are the CPU recipe; the paper's is noted per field. Each field's docstring is
+    its ``pointweave train`` flag's ``--help``."""
 
     preset: str = "cpu"
-    out_dir: str = "runs/cpu"
-    steps: int = 20000
-    batch_size: int = 4                 # global batch (paper: 16 on 8 GPUs)
-    image_size: tuple[int, int] = (64, 64)
-    num_context: int = 2
-    num_targets: int = 2
-    lr_renderer: float = 2e-4           # paper: 2e-4 (attention + decoder)
-    lr_backbone: float = 2e-4           # paper: 2e-5 from a pretrained ReSplat; from scratch it must learn faster
-    lr_sparse: float | None = None      # the sparse-depth input's convolutions (None: lr_backbone); not in the paper
+    """model preset (default cpu)"""
+    out_dir: str = field(default="runs/cpu", **_flag(flags=("-o", "--output", "--out"), metavar="OUTPUT"))
+    """run folder: checkpoints, logs, validation PNGs (default runs/cpu; -o, --output and --out are one option)"""
+    steps: int = field(default=20000, **_flag(range=(1, 10**9)))
+    """total optimizer steps"""
+    batch_size: int = field(default=4, **_flag(range=(1, 4096)))
+    """global batch, split over ranks (paper: 16 on 8 GPUs)"""
+    image_size: tuple[int, int] = field(default=(64, 64), **_flag(flags="--size", type=size_type()))
+    """training image size WxH"""
+    num_context: int = field(default=2, **_flag(flags="--context", range=(2, 8)))
+    """context views per sample"""
+    num_targets: int = field(default=2, **_flag(flags="--targets", range=(1, 64)))
+    """target views per sample"""
+    lr_renderer: float = field(default=2e-4, **_flag(range=(0, 1), low_open=True))
+    """learning rate of the attention and the decoder (paper: 2e-4)"""
+    lr_backbone: float = field(default=2e-4, **_flag(range=(0, 1)))
+    """learning rate of the backbone (paper: 2e-5 from a pretrained ReSplat; from scratch it must learn faster)"""
+    lr_sparse: float | None = field(default=None, **_flag(range=(0, 1)))
+    """a preset with sparse_depth_input: learning rate of its two input convolutions (default: --lr-backbone's;
+    not in the paper)"""
     weight_decay: float = 0.01
-    warmup_steps: int = 500
+    """AdamW weight decay"""
+    warmup_steps: int = field(default=500, **_flag(flags="--warmup", range=(0, 10**9)))
+    """steps of linear learning-rate warm-up"""
     min_lr_ratio: float = 0.05
-    grad_clip: float = 1.0
+    """the cosine decay ends at this fraction of each learning rate"""
+    grad_clip: float = field(default=1.0, **_flag(range=(0, 1e6), low_open=True))
+    """gradient-norm clip"""
     bf16: bool = False
-    perceptual_weight: float = 0.05     # eq. 4
-    depth_weight: float = 0.1           # optional GT-depth supervision (procedural data only)
-    point_depth_weight: float = 0.0     # the same at real Scenes' SfM points (pipelines.training.losses)
-    gradient_weight: float = 0.0        # Sobel-gradient L1 (sharpness; not in the paper)
-    seed: int = 0
-    data_seed_offset: int = 1_000_000   # training sample ids start here; held-out seeds live below it
-    num_workers: int = 1
-    checkpoint_every: int = 500
-    validate_every: int = 500
-    log_every: int = 10
-    init_checkpoint: str | None = None  # start from these weights (e.g. the 64² stage for 128²)
+    """bf16 autocast"""
+    perceptual_weight: float = field(default=0.05, **_flag(range=(0, 1000)))
+    """weight of the perceptual term of the loss (eq. 4)"""
+    depth_weight: float = field(default=0.1, **_flag(range=(0, 1000)))
+    """inverse-depth L1 on the context views' predicted depth (GT from procedural data)"""
+    point_depth_weight: float = field(default=0.0, **_flag(range=(0, 1000)))
+    """relative inverse-depth error (capped at 20 %) of the context views' predicted depth at the SfM points of
+    real Scenes (--real-scenes; default: off)"""
+    gradient_weight: float = field(default=0.0, **_flag(range=(0, 1000)))
+    """L1 between Sobel gradients of render and photo, a sharpness term (default: off; not in the paper)"""
+    seed: int = field(default=0, **_flag(range=(0, 2**32 - 1)))
+    """seed of the weights and the data order"""
+    data_seed_offset: int = 1_000_000
+    """training sample ids start here; held-out seeds live below it"""
+    num_workers: int = field(default=1, **_flag(flags="--workers", range=(0, 256)))
+    """data-loader workers (single-threaded)"""
+    checkpoint_every: int = field(default=500, **_flag(range=(1, 10**9)))
+    """steps between checkpoints (OUT/last.pt)"""
+    validate_every: int = field(default=500, **_flag(range=(1, 10**9)))
+    """steps between validation renders of held-out procedural samples"""
+    log_every: int = field(default=10, **_flag(range=(1, 10**9)))
+    """steps between rows of train_log.csv"""
+    init_checkpoint: str | None = None
+    """start from these weights (new optimizer), e.g. the 64² stage for 128²"""
     vgg16_weights: str | None = None
-    max_minutes: float | None = None    # wall-clock budget of fit() (None: run to ``steps``); not in the paper
+    """torchvision vgg16-397923af.pth for LPIPS-VGG"""
+    max_minutes: float | None = field(default=None, **_flag(range=(0, 10**6), low_open=True, metavar="MINUTES"))
+    """also stop (checkpointed, exit 0) once the training loop has run this long, wall-clock; the learning-rate
+    schedule still spans --steps (default: no time limit; not in the paper)"""
 
 
 def lr_lambda(step: int, warmup: int, total: int, min_ratio: float) -> float:

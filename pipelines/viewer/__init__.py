@@ -9,5 +9,10 @@ Modules (the non-UI logic is testable without a browser):
     path_editor  the camera-path model (keyframes, duration, FPS, FOV, loop) and nerfstudio
                  ``camera_path.json`` I/O (both viewers' formats)
     overlay      the support overlay (the fly-through's measure: capture spacings, degrees)
-    app          the viser server and page: scene, frusta, point cloud, controls, path editor, Render
+    render_state what each tab renders now: its camera (viser <-> OpenCV w2c), its progressive loop,
+                 its latest renders and the readout
+    control_panel
+                 the page's controls, section by section, and their callbacks
+    app          the viser server: lifecycle, the 3D scene (frusta, points, splats, path), the path
+                 file I/O and the Render job, and the wiring between the parts
 """

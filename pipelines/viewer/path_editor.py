@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipelines.render.trajectories import CameraPathError, interpolate, read_camera_path, save_camera_path
+from pipelines.render.camera_files import CameraPathError, read_camera_path, save_camera_path
+from pipelines.render.trajectories import interpolate
 from pointweave.normalize import Similarity
 
 __all__ = ["Keyframe", "PathModel", "MAX_LOADED_KEYS"]
@@ -165,7 +166,7 @@ class PathModel:
         """A path from a nerfstudio ``camera_path.json`` (either viewer's) in the input world.
 
         Its keyframes when it has them; else up to :data:`MAX_LOADED_KEYS` of its frames, evenly spread.
-        Raises :class:`~pipelines.render.trajectories.CameraPathError` (one line naming the file).
+        Raises :class:`~pipelines.render.camera_files.CameraPathError` (one line naming the file).
         """
         cp = read_camera_path(path, similarity=similarity)
         H, W = cp.size

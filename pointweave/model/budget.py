@@ -1,4 +1,4 @@
-"""The adaptive point budget (issue #7, "model only what a scene requires").
+"""The adaptive point budget ("model only what a scene requires").
 
 ``encode`` lifts a point from every cell of every context view's stride-4 grid, so a surface
 seen by V views carries V copies, and cells whose depth match was unsure carry points the
@@ -58,9 +58,7 @@ BUDGET_SETTINGS: dict[str, PointBudget] = {
     "merge+conf": PointBudget(mode="merge+confidence"),
     # stride 8 where a 2 x 2 block of cells is uniform in colour, stride 4 where it has detail. Colour,
     # not depth: the predicted depths vary by > 0.03 in log z inside almost every block of the phone
-    # and LLFF sets (fox / fern kept 98-99 % with a depth test), while the colour test alone keeps
-    # 44 / 49 / 64 % of temple / fox / fern for +0.04 / +0.05 / -0.02 dB (scripts/bench_budget.py,
-    # shipped weights, 10 triplets, 256²; threshold 0.06 keeps 50 / 63 / 78 %)
+    # and LLFF sets, so a depth test would keep nearly every point (benchmarks/bench_budget.py)
     "adaptive": PointBudget(mode="off", grid_step=2, detail_color=0.1),
 }
 

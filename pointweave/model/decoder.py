@@ -1,4 +1,5 @@
-"""§3.3 image decoding: F₀ = φ_Z(Z̃) + φ_W(W) (eq. 3) and a NAFNet-style U-Net (anchors.md §7).
+"""§3.3 image decoding: F₀ = φ_Z(Z̃) + φ_W(W) (eq. 3) and a NAFNet-style U-Net (NAFNet blocks: LayerNorm,
+SimpleGate, simplified channel attention).
 
 NAFNet (Chen et al., 2022): NAFBlocks with SimpleGate, simplified channel attention and
 LayerNorm2d, zero-initialized residual scalers β and γ (every block starts as the identity),

@@ -3,16 +3,13 @@
 The plain PyTorch path (:class:`~.attention.RayPointAttention`, :func:`~.retrieval.retrieve_context`)
 stays the reference and the only path with autograd; this one computes the same values (to
 float32 rounding, tested ≤ 1e-5) for a chunk of rays in one pass without the (rays × K ×
-features) tensors, which is what the reference's time went into: elementwise passes over the
-≈ 16 MB γ(g), γ(h) tensors of each chunk (torch.profiler, a whole 256² K = 20 render at b964403:
-mul/add/copy/cat/sin/cos 49 % of its CPU time).
+features) tensors, which is what the reference's time goes into: elementwise passes over the
+γ(g), γ(h) tensors of each chunk.
 
-Why C over ``torch.compile``, by measurement (templeRing, shipped weights, one 2048-ray chunk at
-K = 20, 1 thread, CPU time): eager reference 16.9 ms, ``torch.compile`` (inductor, CPU) 18.3 ms
-after a first call that took 14 s of CPU and 10 minutes of wall time on this loaded machine (and
-compiles again for every new shape: K, the chunk tail, adaptive-K groups), this kernel 4.6 ms.
-It builds in about a second (:mod:`.kernels`). numba is not installed and would add a dependency.
-Per frame (``scripts/bench_speed.py``): attention + retrieval 531 ms (b964403) -> 148 ms at K = 20.
+Why C over ``torch.compile``: inductor on CPU was slower than this kernel after a first compile of
+minutes, and compiles again for every new shape (K, the chunk tail, adaptive-K groups); the kernel
+builds in about a second (:mod:`.kernels`, one build per instruction set) and numba would add a
+dependency. The figures are in docs/results.md (``benchmarks/bench_speed.py``).
 """
 
 from __future__ import annotations
@@ -83,8 +80,7 @@ def _point_major(table: Tensor) -> Tensor:
 
     The cache is keyed by the table object itself (a weak reference: the cache keeps no table alive), never
     by its address: a new frame's table of the same shape often lands where the last one was freed, and an
-    address key then served the previous point set's table (an eval's desk_corner triplet lost 0.67 dB
-    depending on which triplet ran before it)."""
+    address key then serves the previous point set's table, and a render depends on what ran before it."""
     global _table_cache
     version = None if table.is_inference() else table._version
     if _table_cache is not None:

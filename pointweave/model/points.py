@@ -60,7 +60,7 @@ def lift_points(depth_points: Tensor, cameras: Cameras, stride: int) -> tuple[Te
     """
     B, V, h, w = depth_points.shape
     pts = cameras.to(dtype=torch.float32).unproject(depth_points.float(), stride=stride)  # (B, V, h, w, 3)
-    centers = cameras.centers.float()  # (B, V, 3)
+    centers = cameras.centres.float()  # (B, V, 3)
     rel = pts - centers[:, :, None, None, :]
     n = rel / torch.sqrt((rel * rel).sum(-1, keepdim=True).clamp_min(1e-30))
     view = torch.arange(V, device=depth_points.device).view(1, V, 1, 1).expand(B, V, h, w)

@@ -195,7 +195,7 @@ class PointWeave(nn.Module):
             points, _ = refine_point_set(points, sup, options.refine, stride=s, sparse_depth=sparse, memo=memo)
         if options is not None and options.agreement is not None and not self.training:
             points, _ = drop_contradicted(points, options.agreement)
-        # the adaptive point budget (issue #7): inference only unless the budget says in_training
+        # the adaptive point budget: inference only unless the budget says in_training
         return apply_budget(points, self.budget_for(options), stride=s, training=self.training)
 
     # ------------------------------------------------------------------ options

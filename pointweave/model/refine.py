@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..cameras import Cameras, c2w_from_w2c, camera_centers
+from ..cameras import Cameras, c2w_from_w2c, camera_centres
 from ..errors import PointWeaveError
 from ..options import REFINE_LEVELS, RefineConfig, RefineLevel
 from .points import PointSet
@@ -250,7 +250,7 @@ def refine_depths(points: PointSet, support: tuple[Tensor, Cameras] | None, cfg:
         pool_w2c = torch.cat([cams.w2c.float(), sup_cams.w2c.to(images.device).float()], dim=1)
     else:
         pool_images, pool_K, pool_w2c = images.float(), cams.K.float(), cams.w2c.float()
-    centers = camera_centers(pool_w2c)  # (B, S', 3)
+    centers = camera_centres(pool_w2c)  # (B, S', 3)
     axes = c2w_from_w2c(pool_w2c)[..., :3, 2]
     # the depth each point was lifted with: the full-resolution depth at the cell centres
     z0_all = F.avg_pool2d(points.depths.float().flatten(0, 1)[:, None].clamp_min(1e-12).log(), stride)
@@ -303,7 +303,7 @@ def apply_correction(points: PointSet, correction: Tensor, stride: int = 4) -> P
     if tuple(correction.shape) != (B, V, h, w):
         raise PointWeaveError(f"refine: correction of shape {tuple(correction.shape)}, expected {(B, V, h, w)}")
     cams = points.cameras
-    centers = camera_centers(cams.w2c.float())  # (B, V, 3)
+    centers = camera_centres(cams.w2c.float())  # (B, V, 3)
     view = points.source_view
     origin = torch.gather(centers, 1, view[..., None].expand(-1, -1, 3))  # (B, M, 3)
     K = torch.gather(cams.K.float(), 1, view[..., None, None].expand(-1, -1, 3, 3))

@@ -359,8 +359,7 @@ def entropy_scale(plan: RenderPlan, slots: Tensor | None, height: int, width: in
     number for another fixed K, None (no change) at the trained K.
 
     The entropy over K + 1 slots grows like log(K + 1): the decoder sees it rescaled to the trained K (an
-    identity at that K), so K stays a render-time dial. Measured on fern / fox (3 triplets, 256², shipped
-    weights): raw entropy at K = 10 lost 1.2 / 2.2 dB against K = 20, rescaled 0.0 / 0.2 dB.
+    identity at that K), so K stays a render-time dial (docs/results.md, "Why the defaults").
     """
     k0 = plan.trained_k
     if slots is not None:  # per pixel: the K each pixel attended over

@@ -13,30 +13,11 @@ import math
 import torch
 from torch import Tensor
 
-from ..cameras import Cameras
+from ..cameras import Cameras, look_at_w2c
 from ..normalize import normalize_poses
 from ..views import Views
 
-__all__ = ["look_at_w2c", "intrinsics", "smooth_images", "toy_views", "random_similarity", "apply_similarity"]
-
-
-def look_at_w2c(center: Tensor, target: Tensor, up: Tensor | None = None) -> Tensor:
-    """OpenCV world-to-camera ``(4, 4)`` float64 for a camera at ``center`` looking at ``target``."""
-    center = center.double()
-    target = target.double()
-    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64) if up is None else up.double()
-    z = target - center
-    z = z / z.norm()
-    x = torch.linalg.cross(z, up)  # right = forward × up   (y down, so up = −y)
-    if x.norm() < 1e-9:
-        x = torch.linalg.cross(z, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    R = torch.stack([x, y, z])  # rows: camera axes in world
-    w2c = torch.eye(4, dtype=torch.float64)
-    w2c[:3, :3] = R
-    w2c[:3, 3] = -R @ center
-    return w2c
+__all__ = ["intrinsics", "smooth_images", "toy_views", "random_similarity", "apply_similarity"]
 
 
 def intrinsics(height: int, width: int, fov_x_deg: float = 60.0, aspect: float = 1.0) -> Tensor:

@@ -6,7 +6,7 @@ these compute the same function (tested ≤ 1e-5) faster and, tiled, in bounded 
 * :func:`decode_fast`: the whole frame at once in channels-last memory, LayerNorm2d as one
   ``F.layer_norm`` over the channel axis (instead of six elementwise passes) and the residual
   scalings β, γ as ``addcmul``. Measured at 256², 1 thread, shipped cpu weights: 0.33 → 0.28 s
-  from channels-last alone; see ``scripts/bench_speed.py`` for the whole.
+  from channels-last alone; see ``benchmarks/bench_speed.py`` for the whole.
 * :func:`decode_tiled`: every level processed tile by tile with a one-pixel halo where a 3×3
   convolution needs it (zero where the halo falls outside the frame, as the whole-frame
   convolution's padding); the down/up-sampling convolutions are tile-local. The simplified
