@@ -26,8 +26,7 @@ static const double PIO2_3 = 2.02226624871116645580e-21;
 static const double MAGIC = 6755399441055744.0; /* 1.5 * 2^52 */
 
 typedef float v8f __attribute__((vector_size(32)));
-typedef double v8d __attribute__((vector_size(64)));
-typedef int64_t v8l __attribute__((vector_size(64)));
+typedef float v4f __attribute__((vector_size(16)));
 
 /* acc + w v for 8 lanes. The file is built without contraction (the retrieval's projection must round as
    the reference's does), so the sums of eq. 2 and of z_i ask for fused multiply-adds by name: they halve the
@@ -40,34 +39,69 @@ static inline v8f fma8(float w, v8f v, v8f acc) {
 #endif
 }
 
-/* sin and cos of 8 lanes in double: Cody-Waite reduction by pi/2, fdlibm's kernel polynomials,
+/* The sines and cosines are carried in double. With AVX-512 a group of 8 lanes is one register; with
+   AVX2 (or less) it is two halves of 4, written out, because a 64-byte vector there goes through the
+   stack and every conversion back to float waits on a store. The arithmetic per lane is the same. */
+#ifdef __AVX512F__
+#define DW 8
+typedef double vd __attribute__((vector_size(64)));
+typedef int64_t vl __attribute__((vector_size(64)));
+#else
+#define DW 4
+typedef double vd __attribute__((vector_size(32)));
+typedef int64_t vl __attribute__((vector_size(32)));
+#endif
+#define NH (8 / DW) /* double vectors per 8 lanes */
+
+/* sin and cos of DW lanes in double: Cody-Waite reduction by pi/2, fdlibm's kernel polynomials,
    libm for lanes beyond 1e5 (where the 3-part reduction loses bits) and for non-finite ones */
-static inline void sincos8(v8d x, v8d *s_out, v8d *c_out) {
-    const v8d qf = (x * TWO_OVER_PI + MAGIC) - MAGIC;
-    const v8l q = __builtin_convertvector(qf, v8l);
-    v8d r = x - qf * PIO2_1;
+static inline void sincos_d(vd x, vd *s_out, vd *c_out) {
+    const vd shifted = x * TWO_OVER_PI + MAGIC;
+    const vd qf = shifted - MAGIC;
+    /* the quadrant's low bits are the low mantissa bits of x 2/pi + 1.5 2^52 (two's complement, exact for
+       |x| <= 1e5, the lanes kept): no double -> int64 conversion, which AVX2 has no instruction for */
+    const vl q = (vl)shifted;
+    vd r = x - qf * PIO2_1;
     r = r - qf * PIO2_2;
     r = r - qf * PIO2_3;
-    const v8d z = r * r;
-    const v8d sp = r + r * z * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 +
-                   z * (-1.98412698298579493134e-04 + z * (2.75573137070700676789e-06 +
-                   z * (-2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))));
-    const v8d cp = 1.0 - 0.5 * z + z * z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03 +
-                   z * (2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07 +
-                   z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11)))));
-    const v8l odd = -(q & 1); /* all ones where the quadrant is odd: sin and cos swap */
-    const v8l spl = (v8l)sp, cpl = (v8l)cp;
-    v8l ss = (cpl & odd) | (spl & ~odd), cc = (spl & odd) | (cpl & ~odd);
+    const vd z = r * r;
+    const vd sp = r + r * z * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 +
+                  z * (-1.98412698298579493134e-04 + z * (2.75573137070700676789e-06 +
+                  z * (-2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))));
+    const vd cp = 1.0 - 0.5 * z + z * z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03 +
+                  z * (2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07 +
+                  z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11)))));
+    const vl odd = -(q & 1); /* all ones where the quadrant is odd: sin and cos swap */
+    const vl spl = (vl)sp, cpl = (vl)cp;
+    vl ss = (cpl & odd) | (spl & ~odd), cc = (spl & odd) | (cpl & ~odd);
     ss ^= (q & 2) << 62;        /* quadrants 2, 3: -sin */
     cc ^= ((q + 1) & 2) << 62;  /* quadrants 1, 2: -cos */
-    v8d s = (v8d)ss, c = (v8d)cc;
-    const v8l ok = (x <= 1e5) & (x >= -1e5); /* false for NaN too */
+    vd s = (vd)ss, c = (vd)cc;
+    const vl ok = (x <= 1e5) & (x >= -1e5); /* false for NaN too */
     int64_t all = -1;
-    for (int i = 0; i < 8; ++i) all &= ok[i];
+    for (int i = 0; i < DW; ++i) all &= ok[i];
     if (!all)
-        for (int i = 0; i < 8; ++i)
+        for (int i = 0; i < DW; ++i)
             if (!ok[i]) { s[i] = sin(x[i]); c[i] = cos(x[i]); }
     *s_out = s; *c_out = c;
+}
+
+/* 8 float lanes <-> NH double vectors */
+static inline void widen(v8f v, vd out[NH]) {
+#if DW == 8
+    out[0] = __builtin_convertvector(v, vd);
+#else
+    out[0] = __builtin_convertvector(__builtin_shufflevector(v, v, 0, 1, 2, 3), vd);
+    out[1] = __builtin_convertvector(__builtin_shufflevector(v, v, 4, 5, 6, 7), vd);
+#endif
+}
+static inline v8f narrow(const vd in[NH]) {
+#if DW == 8
+    return __builtin_convertvector(in[0], v8f);
+#else
+    const v4f lo = __builtin_convertvector(in[0], v4f), hi = __builtin_convertvector(in[1], v4f);
+    return __builtin_shufflevector(lo, hi, 0, 1, 2, 3, 4, 5, 6, 7);
+#endif
 }
 
 /* acc[o] += W[o][col_id] v + sum_k W[o][col_s + k] sin(w0 2^k v) + W[o][col_c + k] cos(w0 2^k v), o < NOUT, for
@@ -76,15 +110,18 @@ static inline void sincos8(v8d x, v8d *s_out, v8d *c_out) {
     do {                                                                                               \
         const v8f v_ = (v);                                                                            \
         for (int o_ = 0; o_ < (NOUT); ++o_) (acc)[o_] = fma8((W)[o_ * (ldw) + (col_id)], v_, (acc)[o_]); \
-        v8d s_, c_;                                                                                    \
-        sincos8(__builtin_convertvector(v_ * (w0), v8d), &s_, &c_);                                    \
+        vd x_[NH], s_[NH], c_[NH];                                                                     \
+        widen(v_ * (w0), x_);                                                                          \
+        for (int h_ = 0; h_ < NH; ++h_) sincos_d(x_[h_], &s_[h_], &c_[h_]);                            \
         for (int k_ = 0; k_ < (L); ++k_) {                                                             \
             if (k_ > 0) {                                                                              \
-                const v8d s2_ = 2.0 * s_ * c_;                                                         \
-                c_ = (c_ - s_) * (c_ + s_);                                                            \
-                s_ = s2_;                                                                              \
+                for (int h_ = 0; h_ < NH; ++h_) {                                                      \
+                    const vd s2_ = 2.0 * s_[h_] * c_[h_];                                              \
+                    c_[h_] = (c_[h_] - s_[h_]) * (c_[h_] + s_[h_]);                                    \
+                    s_[h_] = s2_;                                                                      \
+                }                                                                                      \
             }                                                                                          \
-            const v8f fs_ = __builtin_convertvector(s_, v8f), fc_ = __builtin_convertvector(c_, v8f); \
+            const v8f fs_ = narrow(s_), fc_ = narrow(c_);                                              \
             for (int o_ = 0; o_ < (NOUT); ++o_)                                                        \
                 (acc)[o_] = fma8((W)[o_ * (ldw) + (col_c) + k_], fc_,                                  \
                                  fma8((W)[o_ * (ldw) + (col_s) + k_], fs_, (acc)[o_]));                \
