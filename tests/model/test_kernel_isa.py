@@ -106,3 +106,22 @@ def test_levels_with_fma_agree_bit_for_bit_and_portable_to_rounding(monkeypatch)
     for name in fma_levels:
         torch.testing.assert_close(outputs[name], outputs["portable"], atol=1e-4, rtol=1e-4)
     assert all(torch.isfinite(out).all() for out in outputs.values())
+
+
+@pytest.mark.parametrize("name", kernels.ISAS)
+def test_every_kernel_compiles_for_every_level_even_one_this_cpu_cannot_run(name, tmp_path):
+    """The AVX-512 source path is compiled here even on an AVX2 machine (it cannot be run there)."""
+    from pointweave.model import knn_binned
+
+    cc = kernels._compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    sources = {"fused_attend": fused._SOURCE_PATH.read_text(), "knn_binned": knn_binned._SOURCE}
+    for kernel, source in sources.items():
+        src = tmp_path / f"{kernel}.c"
+        src.write_text(source)
+        proc = subprocess.run([cc, *kernels._FLAGS, "-ffp-contract=off", *kernels._arch_flags(cc, name), str(src),
+                               "-o", str(tmp_path / f"{kernel}-{name}.so"), "-lm"], capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert (tmp_path / f"{kernel}-{name}.so").stat().st_size > 1000
