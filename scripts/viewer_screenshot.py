@@ -40,6 +40,27 @@ def save_jpeg(image: np.ndarray, path: Path, max_kb: float) -> int:
     return quality
 
 
+def splat_shot(app, tab, cid: int, args) -> dict:
+    """The splat layer on its own: the tab's live render stopped and its background cleared, the photos'
+    frusta and the featured points hidden, the camera pulled back along its view; saved to ``--splat-output``."""
+    app.panel.show_splats.value = True
+    app.panel.show_frusta.value = False  # the photos on the frusta would stand in front of the layer
+    app.panel.show_points.value = False
+    app.loops[cid].stop(timeout=5)
+    client = app.server.get_clients()[cid]
+    client.scene.set_background_image(np.full((8, 8, 3), 24, np.uint8), format="png")
+    start = app.start
+    forward = np.asarray(start.look_at, float) - np.asarray(start.position, float)
+    with client.atomic():
+        client.camera.position = tuple(np.asarray(start.position, float) - args.pull_back * forward)
+        client.camera.look_at = tuple(float(x) for x in start.look_at)
+    time.sleep(3.0)  # the page draws the splats at the new camera
+    shot = tab.screenshot()
+    quality = save_jpeg(shot, Path(args.splat_output), args.max_kb)
+    return {"output": args.splat_output, "jpeg_quality": quality, "pull_back": args.pull_back,
+            "mean_brightness": round(float(shot.mean()), 1)}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("input", help="photos, a dataset or a Scene folder, or a featured PLY")
@@ -48,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--render-width", type=int, default=256)
     parser.add_argument("--preview-width", type=int, default=80)
     parser.add_argument("--no-splats", action="store_true", help="the splat layer off in the screenshot")
+    parser.add_argument("--splat-output", default=None,
+                        help="also a JPEG of the splat layer itself: the live render stopped, the camera pulled back "
+                             "from the opening view by --pull-back look distances")
+    parser.add_argument("--pull-back", type=float, default=0.6)
     parser.add_argument("--no-points", action="store_true", help="the featured points off in the screenshot")
     parser.add_argument("--scene-dir", default=None, help="where the input is ingested (default: a temp folder)")
     parser.add_argument("--max-kb", type=float, default=150.0)
@@ -113,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.output:
             quality = save_jpeg(shot, Path(args.output), args.max_kb)
             report.update(output=args.output, jpeg_quality=quality, kb=round(Path(args.output).stat().st_size / 1024))
+        if args.splat_output:
+            report["splat_shot"] = splat_shot(app, tab, cid, args)
         print(json.dumps(report))
     finally:
         if tab is not None:

@@ -35,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_context_arguments(parser)
     add_model_arguments(parser)
     add_config_arguments(parser, FlythroughConfig, ["adapt_seconds"])
+    add_config_arguments(parser, FlythroughConfig, ["detail"])
 
 
 def capture_note(args: argparse.Namespace, cfg, then=None):

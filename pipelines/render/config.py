@@ -37,9 +37,12 @@ TRAJECTORY_KINDS: tuple[str, ...] = get_args(TrajectoryKind)
 Transition = Literal["auto", "union", "crossfade"]
 #: What the video is written as: an H.264 MP4 or a folder of PNG frames.
 OutputFormat = Literal["mp4", "images"]
+#: how a video larger than the encode size gets its resolution (:mod:`pointweave.model.detail`)
+DetailLevel = Literal["off", "transfer"]
 DEFAULT_FPS = 30.0
 PER_FRAME_CONTEXT = 2  # views per set with per-frame context: the model is trained on 2
 ENCODE_LONG_SIDE = 256  # the paper's working size; encoding cost grows with the pixel count
+MAX_VIDEO_LONG_SIDE = 1280  # the default video: the photos' own size up to 720p's long side
 SIZE_MULTIPLE = 8  # stride 4, and even 1/4-resolution grids for the backbone's 2x2 windows
 MAX_KEYS = 12  # interpolating more keys than this makes a jittery path on dense captures
 # Peak-RSS growth of one render chunk per target pixel and candidate, on the cpu preset (C = 32, R = 8),
@@ -79,7 +82,11 @@ class FlythroughConfig:
     fps: float | None = field(default=None, **_flag(range=(0, 240), low_open=True))
     """frames per second (default: a camera_path.json's own, else 30)"""
     size: tuple[int, int] | None = field(default=None, **_flag(type=size_type(), metavar="WxH"))
-    """video size (default: the encode size)"""
+    """video size (default: the photos' aspect at their own long side, at most 1280; with --detail off the
+    encode size)"""
+    detail: DetailLevel = "transfer"
+    """above the encode size: transfer (default) renders the network at the encode size's long side and takes
+    the detail from the photos where they agree; off renders the network at the video size (slower, softer)"""
     encode_size: tuple[int, int] | None = field(default=None, **_flag(
         type=size_type(minimum=16, multiple=SIZE_MULTIPLE), metavar="WxH"))
     """size the context views are encoded at, multiples of 8 (default: the video size scaled to a long side of
@@ -157,7 +164,8 @@ class FlythroughConfig:
         choices = (("--transition", self.transition, get_args(Transition)),
                    ("--output-format", self.output_format, OUTPUT_FORMATS),
                    ("--decoder-precision", self.decoder_precision, (None, *DECODER_PRECISIONS)),
-                   ("--refine", self.refine, (None, *get_args(RefineLevel))),)
+                   ("--refine", self.refine, (None, *get_args(RefineLevel))),
+                   ("--detail", self.detail, get_args(DetailLevel)))
         for option, value, valid in choices:
             if value not in valid:
                 names = ", ".join(str(v) for v in valid if v is not None)

@@ -45,12 +45,20 @@ from pipelines.render.context_render import ContextRenderer
 from pipelines.render.frame_context import context_plan
 from pipelines.render.frame_loop import counted, probe_estimate, render_frames, render_settings, stepped_frames
 from pipelines.render.frame_sinks import open_sink, stream_frames
-from pipelines.render.inputs import Encoded, encode_input, model_for_points, resolve_device, save_points
+from pipelines.render.inputs import (
+    Encoded,
+    default_video_size,
+    encode_input,
+    model_for_points,
+    resolve_device,
+    save_points,
+)
 from pipelines.render.outputs import check_request, output_paths
 from pipelines.render.path_cameras import PathCameras, frame_rate, scene_cameras, trajectory_cameras
 from pipelines.render.report import finish_summary, frame_step_summary, new_stages
 from pipelines.render.support import CaptureGeometry, FrameSupport, capture_geometry, frame_support, save_support_png
 from pipelines.render.video import nearest_photo_sheet, save_contact_sheet
+from pointweave.model.detail import detail_setting
 from pointweave.normalize import Similarity
 from pointweave.options import RenderOptions
 from pointweave.scene import SCENE_FILE, Scene
@@ -85,7 +93,8 @@ class FrameRun:
 def plan_route(enc: Encoded, cfg: FlythroughConfig, support_png: Path) -> Route:
     """The path through the Scene's cameras (warning when a file's path leaves the photos' support)
     and its context plan."""
-    out_size = cfg.size or enc.encode_size
+    first = enc.scene.views[enc.context[0]]
+    out_size = cfg.size or default_video_size(cfg, (first.height, first.width), enc.encode_size)
     key_w2c, key_K = scene_cameras(enc.scene, enc.similarity, out_size)
     path = PathCameras(*trajectory_cameras(cfg.trajectory, key_w2c, key_K, cfg.frames, out_size, enc.similarity,
                                            near=enc.near, far=enc.far, file_size=cfg.size))
@@ -109,7 +118,8 @@ def render_video(enc: Encoded, route: Route, cfg: FlythroughConfig, video: Path,
     cache = PointSetCache(cfg.memory_budget_mb * 2**20)
     preset = {frozenset(enc.context): (enc.points, enc.similarity)} if enc.points is not None else None
     renderer = ContextRenderer(enc.model, enc.scene, plan, enc.similarity, enc.encode_size, cache, knn_k=knn_k,
-                               chunk=chunk, device=device, preset_points=preset, options=enc.info.options)
+                               chunk=chunk, device=device, preset_points=preset, options=enc.info.options,
+                               detail=detail_setting(cfg.detail))
     t0 = time.perf_counter()
     first, estimate = probe_estimate(renderer, plan, path.w2c, path.K, path.size, cfg.progress)
     probe_s = time.perf_counter() - t0

@@ -15,6 +15,7 @@ import torch
 
 from pipelines.render.config import (
     ENCODE_LONG_SIDE,
+    MAX_VIDEO_LONG_SIDE,
     SIZE_MULTIPLE,
     FlythroughConfig,
     FlythroughError,
@@ -27,8 +28,8 @@ from pointweave.errors import PointWeaveError
 from pointweave.normalize import Similarity
 from pointweave.scene import SCENE_FILE, Scene
 
-__all__ = ["Encoded", "encode_input", "encode_size_for", "model_for_points", "prepare_input", "resolve_device",
-           "resolve_scene", "save_points", "working_size"]
+__all__ = ["Encoded", "default_video_size", "encode_input", "encode_size_for", "model_for_points", "prepare_input",
+           "resolve_device", "resolve_scene", "save_points", "working_size"]
 
 
 def working_size(aspect_hw: tuple[int, int], long_side: int = ENCODE_LONG_SIDE,
@@ -39,6 +40,17 @@ def working_size(aspect_hw: tuple[int, int], long_side: int = ENCODE_LONG_SIDE,
     h = max(multiple, int(round(h0 * s / multiple)) * multiple)
     w = max(multiple, int(round(w0 * s / multiple)) * multiple)
     return h, w
+
+
+def default_video_size(cfg: FlythroughConfig, first_hw: tuple[int, int], encode_size: tuple[int, int]
+                       ) -> tuple[int, int]:
+    """The video size when ``--size`` is not given: the first context photo's aspect at its own long side,
+    at most :data:`~pipelines.render.config.MAX_VIDEO_LONG_SIDE`, even (H.264 4:2:0); the encode size with
+    ``--detail off`` (the network then renders every output pixel)."""
+    if cfg.detail == "off":
+        return encode_size
+    long_side = min(max(first_hw), MAX_VIDEO_LONG_SIDE)
+    return working_size(first_hw, long_side=long_side, multiple=2)
 
 
 def encode_size_for(cfg: FlythroughConfig, first_hw: tuple[int, int]) -> tuple[int, int]:

@@ -52,7 +52,9 @@ def test_ramp_is_the_hard_mask_times_the_distance_to_the_border(ramp, z, seed):
     assert valid[~inside].eq(0).all() and valid.ge(0).all() and valid.le(1).all()
     edge = torch.minimum(torch.minimum(u, W - u), torch.minimum(v, H - v))
     expected = (edge / (ramp * min(H, W))).clamp(0, 1) * inside
-    assert torch.allclose(valid, expected, atol=2e-5)
+    # float32 projection moves a pixel by ~1e-5 px; a narrow ramp turns that into 1/(ramp·min(H, W)) times more
+    slope = 1.0 / (ramp * min(H, W))
+    assert torch.allclose(valid, expected, atol=2e-5 * (1.0 + slope))
     for ch in (0, 1, 2, 4):
         assert torch.allclose(soft[0, :, ch], hard[0, :, ch] * valid, atol=1e-5)
 

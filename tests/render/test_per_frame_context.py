@@ -283,17 +283,36 @@ def test_bad_context_options_fail_in_one_line(scene_dir, tmp_path, kw, message):
 
 # ------------------------------------------------------------------------------ a real capture
 
-@pytest.mark.slow
-@pytest.mark.shared_data
-def test_no_popping_at_context_switches_on_a_real_ring(tmp_path):
+@pytest.fixture(scope="module")
+def real_ring(tmp_path_factory):
     from ingest import ingest_any
 
-    scene, _ = ingest_any(shared_set("middlebury_templeSparseRing"), tmp_path / "scene", overwrite=True)
-    summary = run_flythrough(tmp_path / "scene", tmp_path / "ring.mp4",
-                             FlythroughConfig(frames=40, size=(48, 64), progress=False, trajectory="auto"))
+    if not shared_set("middlebury_templeSparseRing").exists():
+        pytest.skip("../shared/data/middlebury_templeSparseRing not found")
+    root = tmp_path_factory.mktemp("ring")
+    ingest_any(shared_set("middlebury_templeSparseRing"), root / "scene", overwrite=True)
+    return root / "scene"
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+@pytest.mark.parametrize("size, encode_size, blend", [((48, 64), None, "each"), ((96, 128), (48, 64), "each"),
+                                                      ((96, 128), (48, 64), "dominant")])
+def test_no_popping_at_context_switches_on_a_real_ring(real_ring, tmp_path, monkeypatch, size, encode_size, blend):
+    """At the encode size, and above it with the photos' detail (every set lifted, or the heavier one)."""
+    import dataclasses
+
+    from pointweave.model import detail
+
+    monkeypatch.setitem(detail.DETAIL_LEVELS, "transfer", dataclasses.replace(detail.DETAIL_LEVELS["transfer"],
+                                                                             blend=blend))
+    summary = run_flythrough(real_ring, tmp_path / "ring.mp4",
+                             FlythroughConfig(frames=40, size=size, encode_size=encode_size, progress=False,
+                                              trajectory="auto"))
     steps = summary["frame_steps"]
     assert summary["context"]["switches"] >= 8 and summary["context"]["blended_frames"] > 0
     assert summary["support"]["supported"]
+    assert ("detail" in summary["model_render_stages_s"]) == (encode_size is not None)
     assert steps["max_at_switch"] <= steps["max_elsewhere"], steps
 
 

@@ -1,0 +1,228 @@
+"""Detail from the photos: a render at the working resolution lifted to the output resolution.
+
+The network's stages run at a working resolution (the one it was trained at); the output size gets
+the photos' own pixels. The attention-weighted depth d̂ is upsampled to the output size
+(bilinearly in log depth; where the 2×2 working-resolution neighbourhood spans a depth edge the
+transfer is switched off, so no colour is fetched for a point that floats between surfaces), the
+world point x = o + d̂ d of every output pixel is projected into each context photo at the photo's
+resolution, and the photos' colours there are fused with the decoder's image:
+
+    out = up(decoder image) + g · (c − up(down(c)))
+
+where c is the colour the photos agree on (a weighted mean over the views that see x: inside the
+photo, in front, not occluded by that view's own depth map, weighted toward the views whose ray to
+x is closest to the target ray), ``down``/``up`` go to the working resolution and back, so only
+the detail the decoder's image cannot hold is taken from the photos, and the gate g is 1 where
+the photos see x, agree on its colour and the depth is smooth, falling to 0 where they do not.
+Where retrieval is invalid or the views disagree the decoder's image stands (upsampled bicubically).
+No learned parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ..cameras import Cameras
+
+__all__ = ["DetailConfig", "DETAIL_LEVELS", "detail_setting", "transfer_detail", "upscale"]
+
+
+@dataclass(frozen=True)
+class DetailConfig:
+    """How a working-resolution render is lifted to the output size (:func:`transfer_detail`)."""
+
+    mode: Literal["off", "transfer"] = "transfer"
+    """``transfer``: the photos' high frequencies where they agree; ``off``: bicubic upsampling only."""
+    occlusion_tolerance: float = 0.08
+    """A view sees x when |log z − log depth| at x's pixel in that view is below this (log depth)."""
+    agreement_scale: float = 0.15
+    """Colour spread (RMS over views and channels, in [0, 1] units) at which the gate halves."""
+    decoder_agreement_scale: float = 0.2
+    """Where the photos' colour, seen at the working resolution, differs from the decoder's image by this much
+    (RMS over channels) the gate halves: a wrong depth fetches the wrong colours, whose coarse content the
+    decoder contradicts (0: no such test)."""
+    single_view_gate: float = 0.5
+    """The gate where only one view sees x (nothing to agree with)."""
+    depth_edge: float = 0.04
+    """Log-depth range over the 2×2 working-resolution neighbourhood above which the transfer stops."""
+    angle_sharpness: float = 40.0
+    """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x."""
+    gain: float = 1.0
+    """Scale of the transferred detail (1: as the photos hold it)."""
+    blend: Literal["each", "dominant"] = "each"
+    """A frame blended from two context sets (a fly-through's cross-fade): ``each`` lifts every set's render
+    and blends the results; ``dominant`` blends the working-size renders and takes the detail from the
+    heavier set only (one transfer a frame)."""
+    cutoff: float = 0.0
+    """The band taken from the photos starts at this fraction of the working resolution (1: only what the
+    working resolution cannot hold; 0.5: an octave more, replacing the decoder's own softest detail;
+    0: the photos' colour wherever they agree)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("off", "transfer"):
+            raise ValueError(f"DetailConfig.mode must be 'off' or 'transfer', got {self.mode!r}")
+        if self.blend not in ("each", "dominant"):
+            raise ValueError(f"DetailConfig.blend must be 'each' or 'dominant', got {self.blend!r}")
+        for name in ("occlusion_tolerance", "agreement_scale", "depth_edge"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"DetailConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.cutoff <= 1.0:
+            raise ValueError(f"DetailConfig.cutoff must be in [0, 1], got {self.cutoff!r}")
+        if not 0.0 <= self.single_view_gate <= 1.0 or not 0.0 <= self.gain <= 2.0:
+            raise ValueError("DetailConfig.single_view_gate must be in [0, 1] and gain in [0, 2]")
+
+
+DETAIL_LEVELS: dict[str, DetailConfig] = {
+    "off": DetailConfig(mode="off"),
+    "transfer": DetailConfig(),
+}
+
+
+def detail_setting(name: str) -> DetailConfig:
+    """The named :data:`DETAIL_LEVELS` entry (``off`` or ``transfer``)."""
+    if name not in DETAIL_LEVELS:
+        raise ValueError(f"unknown detail level {name!r}; choose one of {', '.join(DETAIL_LEVELS)}")
+    return DETAIL_LEVELS[name]
+
+
+def upscale(image: Tensor, height: int, width: int) -> Tensor:
+    """``(B, C, h, w)`` -> ``(B, C, height, width)``, bicubic (antialiased when it shrinks)."""
+    if image.shape[-2:] == (height, width):
+        return image
+    shrink = height < image.shape[-2] or width < image.shape[-1]
+    return F.interpolate(image, size=(height, width), mode="bicubic", align_corners=False, antialias=shrink)
+
+
+def _down_up(image: Tensor, low: tuple[int, int]) -> Tensor:
+    """What of ``image`` ``(B, C, H, W)`` survives a trip to the working size ``low`` and back."""
+    H, W = image.shape[-2:]
+    small = F.interpolate(image, size=low, mode="bilinear", align_corners=False, antialias=True)
+    return F.interpolate(small, size=(H, W), mode="bicubic", align_corners=False)
+
+
+def _sample(maps: Tensor, u: Tensor, v: Tensor, height: int, width: int) -> Tensor:
+    """Bilinear samples of ``maps`` ``(B, C, h, w)`` (pixel grid of ``height`` × ``width``) at pixel
+    coordinates ``u``, ``v`` ``(B, H, W)``: ``(B, C, H, W)``."""
+    grid = torch.stack([u * (2.0 / width) - 1.0, v * (2.0 / height) - 1.0], dim=-1)
+    return F.grid_sample(maps, grid, mode="bilinear", padding_mode="border", align_corners=False)
+
+
+def _ray_planes(cameras: Cameras, height: int, width: int) -> list[Tensor]:
+    """Unit ray directions of ``cameras`` (batch ``(B,)``) through pixel centres, as 3 planes ``(B, H, W)``."""
+    K, c2w = cameras.K.float(), cameras.c2w.float()
+    u = (torch.arange(width, dtype=torch.float32, device=K.device) + 0.5).view(1, 1, width)
+    v = (torch.arange(height, dtype=torch.float32, device=K.device) + 0.5).view(1, height, 1)
+    fx, fy, cx, cy, skew = (K[:, i, j, None, None] for i, j in ((0, 0), (1, 1), (0, 2), (1, 2), (0, 1)))
+    y_cam = (v - cy) / fy
+    x_cam = (u - cx - skew * y_cam) / fx
+    world = [c2w[:, k, 0, None, None] * x_cam + c2w[:, k, 1, None, None] * y_cam + c2w[:, k, 2, None, None]
+             for k in range(3)]
+    norm = torch.sqrt(world[0] * world[0] + world[1] * world[1] + world[2] * world[2])
+    return [w / norm for w in world]
+
+
+def _pixels(K: Tensor, cam: list[Tensor], inv_z: Tensor) -> tuple[Tensor, Tensor]:
+    """Pixel coordinates ``(u, v)`` of camera-frame planes ``cam`` under intrinsics ``K`` ``(B, 3, 3)``."""
+    x_n, y_n = cam[0] * inv_z, cam[1] * inv_z
+    u = K[:, 0, 0, None, None] * x_n + K[:, 0, 1, None, None] * y_n + K[:, 0, 2, None, None]
+    v = K[:, 1, 1, None, None] * y_n + K[:, 1, 2, None, None]
+    return u, v
+
+
+@torch.no_grad()
+def transfer_detail(
+    image: Tensor,
+    depth: Tensor,
+    target: Cameras,
+    photos: Tensor,
+    photo_cameras: Cameras,
+    context_depths: Tensor,
+    context_cameras: Cameras,
+    config: DetailConfig = DetailConfig(),
+) -> tuple[Tensor, Tensor]:
+    """A working-resolution render lifted to ``target``'s size with the photos' detail.
+
+    Args:
+        image: ``(B, 3, h, w)`` the decoder's image at the working resolution.
+        depth: ``(B, h, w)`` d̂ there: distance along the unit ray (``RenderOutput.depth``).
+        target: cameras, batch ``(B,)``, at the output size ``H × W`` (the working render's camera
+            resized: the same pose, intrinsics scaled).
+        photos: ``(B, V, 3, Hp, Wp)`` the context photos in [0, 1], at any resolution.
+        photo_cameras: their cameras, batch ``(B, V)``, at ``Hp × Wp`` (same world frame as ``target``).
+        context_depths: ``(B, V, hc, wc)`` the context views' predicted depths (``PointSet.depths``).
+        context_cameras: their cameras, batch ``(B, V)``, at ``hc × wc`` (``PointSet.cameras``).
+    Returns:
+        ``(B, 3, H, W)`` the image, and ``(B, 1, H, W)`` the gate g in [0, 1] (0: decoder only).
+    """
+    B, _, h, w = image.shape
+    H, W = target.height, target.width
+    base = upscale(image.float(), H, W)
+    if config.mode == "off":
+        return base, torch.zeros(B, 1, H, W, dtype=base.dtype, device=base.device)
+    log_depth = torch.log(depth.float().clamp_min(1e-6)).unsqueeze(1)  # (B, 1, h, w)
+    # depth edges: the log-depth range over each 2x2 neighbourhood of the working grid, then upsampled
+    pooled_max = F.max_pool2d(F.pad(log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
+    pooled_min = -F.max_pool2d(F.pad(-log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
+    spread = F.max_pool2d(F.pad(pooled_max - pooled_min, (1, 0, 1, 0), mode="replicate"), 2, stride=1)
+    smooth = (spread < config.depth_edge).float()
+    smooth = F.interpolate(smooth, size=(H, W), mode="nearest")
+    depth_hi = torch.exp(F.interpolate(log_depth, size=(H, W), mode="bilinear", align_corners=False))[:, 0]
+    # per coordinate planes (B, H, W) rather than (B, HW, 3) @ (3, 3): a 3x3 matrix product per pixel is
+    # memory-bound either way, and the planes skip the batched-matmul and concatenation overheads
+    dirs = _ray_planes(target, H, W)
+    centre = target.centres.float()
+    x = [centre[:, k, None, None] + depth_hi * dirs[k] for k in range(3)]
+
+    V = photos.shape[1]
+    colour_sum = torch.zeros(B, 3, H, W, dtype=base.dtype, device=base.device)
+    square_sum = torch.zeros_like(colour_sum)
+    weight_sum = torch.zeros(B, 1, H, W, dtype=base.dtype, device=base.device)
+    seen = torch.zeros_like(weight_sum)
+    ctx_log_depths = torch.log(context_depths.float().clamp_min(1e-6))
+    for v in range(V):
+        w2c = photo_cameras.w2c[:, v].float()
+        cam = [w2c[:, k, 0, None, None] * x[0] + w2c[:, k, 1, None, None] * x[1] + w2c[:, k, 2, None, None] * x[2]
+               + w2c[:, k, 3, None, None] for k in range(3)]
+        z = cam[2]
+        front = z > 1e-6
+        inv_z = 1.0 / torch.where(front, z, torch.ones_like(z))
+        u_p, v_p = _pixels(photo_cameras.K[:, v].float(), cam, inv_z)
+        inside = front & (u_p >= 0) & (u_p <= photo_cameras.width) & (v_p >= 0) & (v_p <= photo_cameras.height)
+        u_c, v_c = _pixels(context_cameras.K[:, v].float(), cam, inv_z)
+        ld = _sample(ctx_log_depths[:, v:v + 1], u_c, v_c, context_cameras.height, context_cameras.width)[:, 0]
+        visible = inside & ((torch.log(z.clamp_min(1e-6)) - ld).abs() < config.occlusion_tolerance)
+        colour = _sample(photos[:, v].float(), u_p, v_p, photo_cameras.height, photo_cameras.width)  # (B, 3, H, W)
+        # the angle between the target ray and the photo's ray to x (|photo ray| = |cam|: w2c is rigid)
+        view_ray = [x[k] - photo_cameras.centres[:, v, k, None, None].float() for k in range(3)]
+        cos = (dirs[0] * view_ray[0] + dirs[1] * view_ray[1] + dirs[2] * view_ray[2]) \
+            / torch.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + z * z).clamp_min(1e-9)
+        weight = (torch.exp(-config.angle_sharpness * (1.0 - cos.clamp(-1, 1))) * visible).unsqueeze(1)
+        colour_sum += weight * colour
+        square_sum += weight * colour * colour
+        weight_sum += weight
+        seen += visible.unsqueeze(1)
+    total = weight_sum.clamp_min(1e-12)
+    mean = colour_sum / total
+    variance = (square_sum / total - mean * mean).clamp_min(0).mean(dim=1, keepdim=True)
+    agree = 1.0 / (1.0 + variance / config.agreement_scale ** 2)
+    gate = torch.where(seen >= 2, agree, torch.full_like(agree, config.single_view_gate)) * (seen >= 1) * smooth
+    # a soft gate: a hard 0/1 boundary would itself be drawn as an edge
+    gate = F.avg_pool2d(F.pad(gate, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+    # where no photo sees x the decoder's image fills in, so the high-pass has no step at the boundary
+    colour = torch.where(seen >= 1, mean, base)
+    if config.decoder_agreement_scale > 0:
+        coarse = _down_up(colour, (h, w))
+        error = ((coarse - base) ** 2).mean(dim=1, keepdim=True)
+        error = F.avg_pool2d(F.pad(error, (2, 2, 2, 2), mode="replicate"), 5, stride=1)
+        gate = gate / (1.0 + error / config.decoder_agreement_scale ** 2)
+    if config.cutoff <= 0:
+        detail = colour - base
+    else:
+        low = (max(1, round(h * config.cutoff)), max(1, round(w * config.cutoff)))
+        detail = (colour - _down_up(colour, low)) - (base - _down_up(base, low) if config.cutoff < 1 else 0.0)
+    return base + config.gain * gate * detail, gate
