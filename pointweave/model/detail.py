@@ -54,7 +54,7 @@ class DetailConfig:
     """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x."""
     gain: float = 1.0
     """Scale of the transferred detail (1: as the photos hold it)."""
-    blend: Literal["each", "dominant"] = "each"
+    blend: Literal["each", "dominant"] = "dominant"
     """A frame blended from two context sets (a fly-through's cross-fade): ``each`` lifts every set's render
     and blends the results; ``dominant`` blends the working-size renders and takes the detail from the
     heavier set only (one transfer a frame)."""

@@ -96,9 +96,11 @@ def test_transfer_renders_at_the_working_size_and_is_sharper_than_upsampling(sce
 def test_dominant_blend_is_close_to_lifting_each_set(scene_dir, tmp_path, monkeypatch):
     from pointweave.model import detail
 
+    default = detail.DETAIL_LEVELS["transfer"]
+    assert default.blend == "dominant"  # the default: one transfer a frame
+    monkeypatch.setitem(detail.DETAIL_LEVELS, "transfer", dataclasses.replace(default, blend="each"))
     each = _run(scene_dir, tmp_path / "each", size=(96, 120))
-    monkeypatch.setitem(detail.DETAIL_LEVELS, "transfer",
-                        dataclasses.replace(detail.DETAIL_LEVELS["transfer"], blend="dominant"))
+    monkeypatch.setitem(detail.DETAIL_LEVELS, "transfer", default)
     _run(scene_dir, tmp_path / "dominant", size=(96, 120))
     assert each["context"]["blended_frames"] > 0
     a, b = _frames(tmp_path / "each"), _frames(tmp_path / "dominant")
