@@ -54,6 +54,8 @@ class DetailConfig:
     """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x."""
     gain: float = 1.0
     """Scale of the transferred detail (1: as the photos hold it)."""
+    gate_softness: float = 1.0
+    """Radius of the box the gate is averaged over, in working-resolution pixels (at least one output pixel)."""
     blend: Literal["each", "dominant"] = "dominant"
     """A frame blended from two context sets (a fly-through's cross-fade): ``each`` lifts every set's render
     and blends the results; ``dominant`` blends the working-size renders and takes the detail from the
@@ -211,8 +213,10 @@ def transfer_detail(
     variance = (square_sum / total - mean * mean).clamp_min(0).mean(dim=1, keepdim=True)
     agree = 1.0 / (1.0 + variance / config.agreement_scale ** 2)
     gate = torch.where(seen >= 2, agree, torch.full_like(agree, config.single_view_gate)) * (seen >= 1) * smooth
-    # a soft gate: a hard 0/1 boundary would itself be drawn as an edge
-    gate = F.avg_pool2d(F.pad(gate, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+    # a soft gate: a hard 0/1 boundary would itself be drawn as an edge, and a patchy one as blotches
+    radius = max(1, round(config.gate_softness * H / h))
+    gate = F.avg_pool2d(F.pad(gate, (radius, radius, 0, 0), mode="replicate"), (1, 2 * radius + 1), stride=1)
+    gate = F.avg_pool2d(F.pad(gate, (0, 0, radius, radius), mode="replicate"), (2 * radius + 1, 1), stride=1)
     # where no photo sees x the decoder's image fills in, so the high-pass has no step at the boundary
     colour = torch.where(seen >= 1, mean, base)
     if config.decoder_agreement_scale > 0:
