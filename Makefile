@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip $(QUIET)
 	$(BIN)/python -m pip install --quiet torch==2.13.0 $(QUIET)
-	$(BIN)/python -m pip install --quiet -e '.[dev]' $(QUIET)
+	$(BIN)/python -m pip install --quiet -e '.[dev,cluster]' $(QUIET)
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -1,8 +1,9 @@
 """Photo-folder SfM, stages 2-4 on the CPU with pycolmap: SIFT, matching on pairs we choose, mapping.
 
 2. ``extract``: SIFT (``Device.cpu``), EXIF focal lengths as the initial focal.
-3. ``match``: exhaustive up to ``exhaustive_max_images`` images, else sequential (numbered names)
-   -- on pairs we generate, so each chunk advances the bar.
+3. ``match``: exhaustive up to ``exhaustive_max_images`` images, else sequential (numbered names) or
+   retrieval (unordered names: each photo's most similar photos, :mod:`ingest.retrieval`) -- on pairs
+   we generate, so each chunk advances the bar.
 4. ``map``: incremental mapping, the largest model kept. When it leaves images out, mapping is
    retried once with relaxed thresholds and the larger wins; when photos are still left out, a
    wide-baseline pass matches again from the unmatched features (:attr:`SfMConfig.wide_baseline_retry`).
@@ -22,6 +23,7 @@ from tqdm import tqdm
 
 from .errors import IngestError
 from .report import IngestReport
+from .retrieval import pairs_from_database
 from .sfm_config import SfMConfig
 from .sfm_prepare import _Prepared
 
@@ -45,13 +47,14 @@ def _looks_ordered(paths: Sequence[Path]) -> bool:
 
 
 def choose_matching(paths: Sequence[Path], config: SfMConfig, ordered: bool | None = None) -> str:
-    """``exhaustive`` up to ``exhaustive_max_images``, beyond that ``sequential`` for ordered frames."""
+    """``exhaustive`` up to ``exhaustive_max_images``, beyond that ``sequential`` for ordered frames and
+    ``retrieval`` for unordered photos."""
     if config.matching != "auto":
         return config.matching
     if len(paths) <= config.exhaustive_max_images:
         return "exhaustive"
     ordered = _looks_ordered(paths) if ordered is None else ordered
-    return "sequential" if ordered else "exhaustive"
+    return "sequential" if ordered else "retrieval"
 
 
 def exhaustive_pairs(n: int) -> list[tuple[int, int]]:
@@ -156,7 +159,13 @@ def _set_focal_priors(db: Path, prepared: list[_Prepared]) -> None:
 def _match(db: Path, work: Path, prepared: list[_Prepared], mode: str, config: SfMConfig,
            report: IngestReport) -> None:
     n = len(prepared)
-    pairs = exhaustive_pairs(n) if mode == "exhaustive" else sequential_pairs(n, config.sequential_overlap)
+    if mode == "retrieval":
+        pairs, built = pairs_from_database(db, [p.rel for p in prepared], config.retrieval_k, config.seed)
+        report.details["retrieval"] = built
+    elif mode == "exhaustive":
+        pairs = exhaustive_pairs(n)
+    else:
+        pairs = sequential_pairs(n, config.sequential_overlap)
     report.details["matching"] = mode
     report.details["num_pairs"] = len(pairs)
     matching = pycolmap.FeatureMatchingOptions()

@@ -13,7 +13,7 @@ from .nearfar import NearFarConfig
 __all__ = ["SfMConfig", "Matching", "MATCHING_MODES", "CameraModel"]
 
 #: How image pairs are chosen for matching (:func:`ingest.sfm.choose_matching`).
-Matching = Literal["auto", "exhaustive", "sequential"]
+Matching = Literal["auto", "exhaustive", "sequential", "retrieval"]
 MATCHING_MODES: tuple[Matching, ...] = get_args(Matching)
 #: COLMAP's camera models (``pycolmap.CameraModelId`` without ``INVALID``); the one self-calibrated.
 CameraModel = Literal["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "SIMPLE_RADIAL_FISHEYE", "RADIAL",
@@ -32,9 +32,14 @@ class SfMConfig:
     """Long side of the images the Scene is written at; None keeps the SfM size."""
     matching: Matching = "auto"
     """``auto``: exhaustive up to ``exhaustive_max_images`` photos, beyond that sequential for ordered
-    (numbered) frames; or always ``exhaustive`` / ``sequential``."""
+    (numbered) frames and retrieval for unordered photos; or always ``exhaustive`` / ``sequential`` /
+    ``retrieval`` (each photo with its ``retrieval_k`` most similar photos by a vocabulary learned from
+    the capture, and its name neighbours; :mod:`ingest.retrieval`)."""
     exhaustive_max_images: int = 60
     """The most photos ``auto`` matches exhaustively."""
+    retrieval_k: int = 20
+    """Retrieval matching: each photo with this many most similar photos (plus two name neighbours either
+    side); ``k`` of at least the photo count less one matches every pair."""
     sequential_overlap: int = 10
     """Sequential matching: each frame with its next this many frames (and frames ``2^k`` ahead)."""
     camera_model: CameraModel = "SIMPLE_RADIAL"
@@ -88,6 +93,8 @@ class SfMConfig:
     def __post_init__(self) -> None:
         if self.matching not in MATCHING_MODES:
             raise IngestError(f"--matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}")
+        if self.retrieval_k < 1:
+            raise IngestError(f"--retrieval-k must be at least 1, got {self.retrieval_k}")
         if self.max_image_size < 64:
             raise IngestError(f"--max-image-size must be at least 64 px, got {self.max_image_size}")
         models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]

@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     add_config_arguments(parser, FlythroughConfig, ["adapt_seconds"])
     add_config_arguments(parser, FlythroughConfig, ["detail"])
+    add_config_arguments(parser.add_argument_group("cluster"), FlythroughConfig, ["ray"])
 
 
 def capture_note(args: argparse.Namespace, cfg, then=None):

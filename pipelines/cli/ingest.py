@@ -55,8 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sfm = parser.add_argument_group("photos and video (structure from motion)")
     sfm.add_argument("--max-image-size", type=number_in(int, 64, 16384), default=1600,
                      help="long side for SfM (default 1600)")
-    sfm.add_argument("--matching", choices=("auto", "exhaustive", "sequential"), default="auto",
-                     help="auto: exhaustive up to 60 photos, sequential for videos and numbered frames")
+    sfm.add_argument("--matching", choices=("auto", "exhaustive", "sequential", "retrieval"), default="auto",
+                     help="auto: exhaustive up to 60 photos, beyond that sequential for videos and numbered frames, "
+                          "retrieval for unordered photos")
+    sfm.add_argument("--retrieval-k", type=number_in(int, 1, 100_000), default=20,
+                     help="retrieval matching: pair each photo with this many most similar photos (default 20)")
     sfm.add_argument("--camera-model", default="SIMPLE_RADIAL",
                      help="COLMAP camera model to self-calibrate (SIMPLE_RADIAL, PINHOLE, OPENCV, ...)")
     sfm.add_argument("--intrinsics", type=_intrinsics, default=None, metavar="FX,FY,CX,CY",
@@ -69,8 +72,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="fail unless SfM poses this many photos: a fraction (0.8) or a count (20); default 2")
     sfm.add_argument("--verbose-colmap", action="store_true", help="show COLMAP's own log")
     vid = parser.add_argument_group("video")
-    vid.add_argument("--max-frames", type=number_in(int, 2, 100_000), default=60,
-                     help="keep at most this many frames (default 60)")
+    vid.add_argument("--max-frames", type=number_in(int, 2, 100_000), default=150,
+                     help="keep at most this many frames (default 150)")
+    vid.add_argument("--frame-selection", choices=("coverage", "even"), default="coverage",
+                     help="coverage: a frame each time the view has moved enough; even: the sharpest of "
+                          "max-frames equal runs (default coverage)")
     vid.add_argument("--blur-fraction", type=number_in(float, 0, 1), default=0.5,
                      help="drop frames less sharp than this fraction of the median (default 0.5)")
     vid.add_argument("--frame-stride", type=number_in(int, 1, 10_000), default=1, help="consider every k-th frame")
@@ -86,13 +92,15 @@ def run(args: argparse.Namespace) -> int:
     from ingest.video import VideoConfig
 
     progress = not args.quiet
-    sfm = SfMConfig(max_image_size=args.max_image_size, matching=args.matching, camera_model=args.camera_model,
+    sfm = SfMConfig(max_image_size=args.max_image_size, matching=args.matching, retrieval_k=args.retrieval_k,
+                    camera_model=args.camera_model,
                     intrinsics=args.intrinsics, camera_per_image=args.camera_per_image, seed=args.seed,
                     min_registered=args.min_registered,
                     **({"principal_point_min_images": 0} if args.fixed_principal_point else {}),
                     progress=progress, verbose=args.verbose_colmap,
                     **({"working_size": args.resolution} if args.resolution else {}))
-    video = VideoConfig(max_frames=args.max_frames, blur_fraction=args.blur_fraction, stride=args.frame_stride)
+    video = VideoConfig(max_frames=args.max_frames, blur_fraction=args.blur_fraction, stride=args.frame_stride,
+                        frame_selection=args.frame_selection)
     options = ImportOptions(working_size=args.resolution, images=args.images, scene=args.scene, progress=progress)
     with warnings.catch_warnings():
         warnings.simplefilter("always")

@@ -66,6 +66,11 @@ def _check_agreement(text: str) -> None:
     parse_agreement(text)
 
 
+def _check_ray(text: str) -> None:
+    if not text.strip():
+        raise FlythroughError("--ray must be auto or a Ray address such as 10.0.0.5:6379, got an empty text")
+
+
 def _flag(**spec) -> dict:
     """``field(metadata=...)``: how :mod:`pipelines.cli.from_config` spells the field as a flag."""
     return {"metadata": spec}
@@ -158,6 +163,11 @@ class FlythroughConfig:
     adapt_seconds: float = field(default=0.0, **_flag(range=(0, 86400), metavar="N"))
     """fine-tune the model on this scene's own photos for N seconds before encoding (slower, more accurate; see
     `pointweave adapt`)"""
+    ray: str | None = field(default=None, **_flag(check=_check_ray, metavar="auto|ADDRESS"))
+    """render the frames on Ray workers, one torch thread each, each with the model, the Scene and its encodes of
+    one run of frames (the frames of one process with one thread): auto joins RAY_ADDRESS or starts a local Ray
+    on this machine's cores, an ADDRESS (the head's host:port) joins that cluster (default: off, one process;
+    needs pip install -e '.[cluster]')"""
 
     def __post_init__(self) -> None:
         # the named choices, refused here rather than after the scene is ingested and the model loaded

@@ -13,7 +13,8 @@ The job is a composition of the render room's parts, one job each:
                     (:mod:`pipelines.render.context_choice`), each distinct set encoded once into an LRU
                     cache; ``--fixed-context`` encodes one set for the whole video (the fastest)
     render          :mod:`pipelines.render.frame_loop`: ``PointWeave.render`` of every frame from its
-                    set(s), cross-faded round a switch (:mod:`pipelines.render.context_render`)
+                    set(s), cross-faded round a switch (:mod:`pipelines.render.context_render`); with ``--ray``
+                    contiguous runs of frames on Ray workers (:mod:`pipelines.render.ray_render`)
     video           :mod:`pipelines.render.frame_sinks`, :mod:`pipelines.render.video`: H.264 yuv420p MP4
                     streamed frame by frame (memory flat for any length), or one PNG per frame
     report          :mod:`pipelines.render.report`: the stage table and ``_timings.json``
@@ -178,6 +179,10 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     model."""
     t_start = time.perf_counter()
     paths = check_request(output, cfg, with_ply=True)
+    if cfg.ray:  # one line before any slow stage when Ray is not installed
+        from pipelines.render.ray_render import render_video_on_ray, require_ray
+
+        require_ray()
     stages = new_stages()
     video = paths["video"]
     scene_dir = Path(cfg.scene_dir) if cfg.scene_dir else video.with_name(video.stem + "_scene")
@@ -187,13 +192,18 @@ def run_flythrough(source: str | os.PathLike, output: str | os.PathLike, cfg: Fl
     route = plan_route(enc, cfg, paths["support"])
     cfg = replace(cfg, fps=frame_rate(cfg, route.path.kind, route.path.frames))
     stages["trajectory"] = time.perf_counter() - t0
-    run = render_video(enc, route, cfg, video, stages, on_frame)
+    if cfg.ray:
+        run = FrameRun(*render_video_on_ray(enc, route.path, route.plan, cfg, video, stages, on_frame))
+    else:
+        run = render_video(enc, route, cfg, video, stages, on_frame)
     write_side_files(enc, route, run, paths)
     if cfg.ply:
         t0 = time.perf_counter()
         save_points(enc, cfg.ply, seed=cfg.seed, overwrite=True)
         stages["export_ply"] = time.perf_counter() - t0
     summary = flythrough_summary(source, enc, route, run, cfg, paths)
+    if cfg.ray:
+        summary["ray"] = run.renderer.summary()
     return finish_summary(summary, stages, t_start, paths["timings"], cfg.progress)
 
 

@@ -128,7 +128,7 @@ def test_matching_mode_is_chosen_from_count_and_names(tmp_path):
     unordered = [Path(f"{name}.jpg") for name in np.random.default_rng(0).choice(10**6, 100, replace=False)]
     assert choose_matching(many[:60], SfMConfig()) == "exhaustive"
     assert choose_matching(many, SfMConfig()) == "sequential"
-    assert choose_matching(unordered, SfMConfig()) == "exhaustive"
+    assert choose_matching(unordered, SfMConfig()) == "retrieval"
     assert choose_matching(many, SfMConfig(matching="exhaustive")) == "exhaustive"
     with pytest.raises(IngestError, match="--matching"):
         SfMConfig(matching="vocab")
