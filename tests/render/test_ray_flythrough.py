@@ -116,7 +116,16 @@ def two_workers():
 @needs_ray
 @pytest.mark.slow
 def test_two_ray_workers_write_the_single_process_frames(scene_dir, tmp_path, two_workers):
-    single = run_flythrough(scene_dir, tmp_path / "single", _cfg())
+    """The workers render with one torch thread each; so does the process they are compared with (torch's
+    intra-op threading itself moves a colour by a few 1/255 between one and two threads)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        single = run_flythrough(scene_dir, tmp_path / "single", _cfg())
+    finally:
+        torch.set_num_threads(threads)
     on_ray = run_flythrough(scene_dir, tmp_path / "ray", _cfg(ray="auto"))
     a, b = read_png_frames(tmp_path / "single"), read_png_frames(tmp_path / "ray")
     assert a.shape == b.shape == (10, 32, 40, 3) and np.array_equal(a, b)
