@@ -118,14 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
-        overrides[name] = value if name == "mode" else float(value)
+        overrides[name] = value if name in ("mode", "sampling", "blend") else float(value)
     config = DetailConfig(**overrides)
     args.others = []
     for i, text in enumerate(args.also, 1):
         more = dict(overrides)
         for item in text.split():
             name, value = item.split("=", 1)
-            more[name] = value if name == "mode" else float(value)
+            more[name] = value if name in ("mode", "sampling", "blend") else float(value)
         args.others.append(DetailConfig(**more))
         METHODS.append(f"detail{i}")
         print(f"detail{i}: {text}")

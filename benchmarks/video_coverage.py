@@ -1,7 +1,7 @@
 """Frames kept from a video by coverage against the old even selection, and how far apart they are.
 
-    OMP_NUM_THREADS=1 python benchmarks/video_coverage.py PHOTO_FOLDER --work DIR --model SPARSE
-        [--names NAMES.json] [--steps 0.05 0.1 0.2] [--even 60] [--ingest]
+    OMP_NUM_THREADS=1 python benchmarks/video_coverage.py PHOTO_FOLDER --work DIR [--model SPARSE]
+        [--names NAMES.json] [--steps 0.05 0.1 0.2] [--even 60] [--ingest] [--eval]
 
 The photos of ``PHOTO_FOLDER``, sorted by name (a capture walked in order), are written one per frame
 into ``DIR/clip.mp4`` (H.264, 10 fps, at most 1024 px). The frames are scored once, then selected
@@ -10,14 +10,20 @@ with ``frame_selection="coverage"`` at each ``--steps`` and with ``"even"`` at `
 (:func:`pointweave.capture_gaps.pair_angle`: the angle the two camera centres subtend at what they look
 at) between consecutive kept frames, from the poses of the COLMAP model ``SPARSE`` (a model of the same
 photos, e.g. ``DIR/sparse_exhaustive`` of ``benchmarks/bench_retrieval.py``; ``--names`` maps its image
-names to the photo names when that run used renamed copies). ``--ingest`` also ingests the clip with
-each selection (default step) and reports registered frames and seconds. Writes ``DIR/video_coverage.json``.
+names to the photo names when that run used renamed copies; without ``--model`` the angles come only from
+the ingested Scenes). ``--ingest`` also ingests the clip with each selection (default step) and reports
+registered frames, seconds and the mean angle between consecutive frames from that Scene's own poses;
+``--eval`` then runs ``pointweave eval`` on each Scene (built-in index, ``--eval-gap`` 2: frames i and i+2 as
+context, i+1 the target; ``--eval-entries`` 10) and reports the model's and the nearest view's PSNR, SSIM and
+edge scores. Writes ``DIR/video_coverage.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -30,7 +36,8 @@ import pycolmap
 from ingest.names import natural_sorted
 from ingest.photos import SfMConfig, scan_images
 from ingest.video import VideoConfig, ingest_video, score_frames, select_frames
-from pointweave.capture_gaps import pair_angle
+from pointweave.capture_gaps import pair_angle, scene_depths
+from pointweave.scene import Scene
 
 
 def write_clip(photos: list[Path], path: Path, long_side: int = 1024, fps: int = 10) -> None:
@@ -73,22 +80,42 @@ def neighbour_angles(kept_photos: list[str], poses: dict) -> list[float]:
     return [pair_angle(w2c, depths, i, i + 1) for i in range(len(posed) - 1)]
 
 
+def scene_neighbour_angles(folder: Path) -> list[float]:
+    """Angles between consecutive views (capture order) of the Scene in ``folder``, from its own poses."""
+    scene = Scene.load(folder, check_images=False)
+    w2c = np.stack([np.asarray(v.w2c, dtype=np.float64) for v in scene.views])
+    depths, _ = scene_depths(scene)
+    return [pair_angle(w2c, depths, i, i + 1) for i in range(len(scene) - 1)]
+
+
+def eval_scene(folder: Path, out: Path, gap: int, entries: int) -> dict:
+    """``pointweave eval`` of the Scene in ``folder`` (model and nearest view): their mean metrics."""
+    command = [sys.executable, "-m", "pipelines.cli.entry", "eval", str(folder), "-o", str(out), "--overwrite",
+               "--gap", str(gap), "--max-entries", str(entries), "--methods", "model", "nearest", "--quiet"]
+    subprocess.run(command, check=True)
+    summary = json.loads((out / "summary.json").read_text())
+    return summary.get("methods", summary)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folder", type=Path)
     ap.add_argument("--work", type=Path, required=True)
-    ap.add_argument("--model", type=Path, required=True)
+    ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--names", type=Path, default=None)
     ap.add_argument("--steps", type=float, nargs="+", default=[0.05, 0.1, 0.2])
     ap.add_argument("--even", type=int, default=60)
     ap.add_argument("--ingest", action="store_true")
+    ap.add_argument("--eval", action="store_true", help="also pointweave eval each ingested Scene (implies --ingest)")
+    ap.add_argument("--eval-gap", type=int, default=2)
+    ap.add_argument("--eval-entries", type=int, default=10)
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     photos = natural_sorted(scan_images(args.folder)[0])
     clip = args.work / "clip.mp4"
     write_clip(photos, clip)
     names = json.loads(args.names.read_text()) if args.names else None
-    poses = model_poses(args.model, names)
+    poses = model_poses(args.model, names) if args.model else {}
     scores = score_frames(clip, VideoConfig(), progress=False)
     result: dict = {"folder": str(args.folder), "frames": len(scores), "posed_photos": len(poses), "selections": []}
     configs = [("coverage", VideoConfig(coverage_step=s)) for s in args.steps]
@@ -105,15 +132,21 @@ def main(argv: list[str] | None = None) -> int:
                "max_neighbour_angle": float(np.max(angles)) if angles else None}
         result["selections"].append(row)
         print(json.dumps(row), flush=True)
-    if args.ingest:
+    if args.ingest or args.eval:
         sfm = SfMConfig(progress=False, num_threads=1, seed=0)
         for label, config in (("coverage", VideoConfig()),
                               ("even", VideoConfig(frame_selection="even", max_frames=args.even))):
             t0 = time.perf_counter()
             scene, report = ingest_video(clip, args.work / f"scene_{label}", replace(config), sfm, overwrite=True)
-            result.setdefault("ingest", {})[label] = {
-                "frames_kept": report.images_found, "registered": report.images_registered,
-                "seconds": time.perf_counter() - t0, "stages": report.stage_seconds}
+            angles = scene_neighbour_angles(args.work / f"scene_{label}")
+            row = {"frames_kept": report.images_found, "registered": report.images_registered,
+                   "seconds": time.perf_counter() - t0, "stages": report.stage_seconds,
+                   "scene_mean_neighbour_angle": float(np.mean(angles)) if angles else None,
+                   "scene_median_neighbour_angle": float(np.median(angles)) if angles else None}
+            if args.eval:
+                row["eval"] = eval_scene(args.work / f"scene_{label}", args.work / f"eval_{label}",
+                                         args.eval_gap, args.eval_entries)
+            result.setdefault("ingest", {})[label] = row
             print(label, result["ingest"][label], flush=True)
     (args.work / "video_coverage.json").write_text(json.dumps(result, indent=1))
     return 0

@@ -7,13 +7,15 @@
 4. ``map``: incremental mapping, the largest model kept. When it leaves images out, mapping is
    retried once with relaxed thresholds and the larger wins; when photos are still left out, a
    wide-baseline pass matches again from the unmatched features (:attr:`SfMConfig.wide_baseline_retry`).
+   Neither retry runs when the models found are separate scenes (:func:`separate_scenes`): nearly every
+   photo registered in one of them and no verified pair linking two of them.
 """
 
 from __future__ import annotations
 
 import re
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -27,8 +29,14 @@ from .retrieval import pairs_from_database
 from .sfm_config import SfMConfig
 from .sfm_prepare import _Prepared
 
-__all__ = ["choose_matching", "exhaustive_pairs", "sequential_pairs", "map_with_retries", "_extract", "_match",
-           "_map"]
+__all__ = ["choose_matching", "exhaustive_pairs", "sequential_pairs", "map_with_retries", "separate_scenes",
+           "_extract", "_match", "_map"]
+
+SEPARATE_MIN_REGISTERED = 0.95
+"""Share of the photos the disconnected models must hold together for :func:`separate_scenes`."""
+LINK_MIN_INLIERS = 30
+"""A verified pair with at least this many inliers (the mapper's default for registering a photo) links
+the models its two photos are in."""
 
 
 def _looks_ordered(paths: Sequence[Path]) -> bool:
@@ -223,6 +231,32 @@ def _mapper_options(n: int, config: SfMConfig, relaxed: bool) -> pycolmap.Increm
     return options
 
 
+def _verified_pairs(db: Path) -> list[tuple[int, int, int]]:
+    """``(image_id, image_id, inliers)`` of every pair that went through verification in ``db``."""
+    database = pycolmap.Database.open(db)
+    try:
+        pair_ids, inliers = database.read_two_view_geometry_num_inliers()
+    finally:
+        database.close()
+    return [(*pycolmap.pair_id_to_image_pair(pair_id), int(count)) for pair_id, count in zip(pair_ids, inliers,
+                                                                                               strict=True)]
+
+
+def separate_scenes(models: Sequence[Iterable[int]], pairs: Iterable[tuple[int, int, int]], n: int) -> bool:
+    """Whether the disconnected ``models`` (each its registered image ids) of ``n`` photos are separate scenes
+    that no retry can join: together they register at least :data:`SEPARATE_MIN_REGISTERED` of the photos and
+    no verified pair ``(image_id, image_id, inliers)`` with :data:`LINK_MIN_INLIERS` inliers or more has its
+    photos in two different models (a folder of two buildings, where a retry would match and map
+    everything again for nothing)."""
+    if len(models) < 2:
+        return False
+    model_of = {image_id: index for index, ids in enumerate(models) for image_id in ids}
+    if len(model_of) < SEPARATE_MIN_REGISTERED * n:
+        return False
+    return not any(count >= LINK_MIN_INLIERS and a in model_of and b in model_of and model_of[a] != model_of[b]
+                   for a, b, count in pairs)
+
+
 def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
          report: IngestReport, passes: tuple[bool, ...] = (False, True),
          label: str = "") -> pycolmap.Reconstruction | None:
@@ -244,11 +278,19 @@ def _map(db: Path, image_dir: Path, work: Path, n: int, config: SfMConfig,
         largest = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
         registered = 0 if largest is None else largest.num_reg_images()
         attempts.append({"options": name, "models": len(models), "registered": registered})
+        if largest is not None and (best is None or registered > best.num_reg_images()):
+            best = largest
+        if len(models) > 1 and separate_scenes([m.reg_image_ids() for m in models.values()],
+                                                _verified_pairs(db), n):
+            sizes = sorted((m.num_reg_images() for m in models.values()), reverse=True)
+            report.details["separate_scenes"] = sizes
+            report.warn(f"SfM ({name}): the photos are {len(models)} separate scenes ({' + '.join(map(str, sizes))} "
+                        f"photos, no matched pair links them); kept the largest ({registered} of {n} photos): "
+                        "ingest each scene's photos as their own folder to keep the others")
+            break
         if len(models) > 1:
             report.warn(f"SfM ({name}) found {len(models)} disconnected models; kept the largest "
                         f"({registered} of {n} photos)")
-        if largest is not None and (best is None or registered > best.num_reg_images()):
-            best = largest
     return best
 
 
@@ -281,6 +323,7 @@ def map_with_retries(db: Path, features_db: Path, image_dir: Path, work: Path, p
     with report.stage("map"):
         best = _map(db, image_dir, work, len(prepared), config, report)
     worth_it = mode != "exhaustive" or len(prepared) <= config.wide_baseline_max_exhaustive
+    worth_it = worth_it and "separate_scenes" not in report.details
     if config.wide_baseline_retry and worth_it and (best is None or best.num_reg_images() < len(prepared)):
         with report.stage("map"):
             wide = _wide_baseline_pass(features_db, image_dir, work, prepared, mode, config, report)

@@ -60,6 +60,9 @@ class DetailConfig:
     """A frame blended from two context sets (a fly-through's cross-fade): ``each`` lifts every set's render
     and blends the results; ``dominant`` blends the working-size renders and takes the detail from the
     heavier set only (one transfer a frame)."""
+    sampling: Literal["bilinear", "bicubic"] = "bilinear"
+    """How the photos are sampled at each output pixel's projection (bicubic keeps more of a photo's finest
+    detail through the sub-pixel shift; bilinear halves it at a half-pixel offset)."""
     cutoff: float = 0.0
     """The band taken from the photos starts at this fraction of the working resolution (1: only what the
     working resolution cannot hold; 0.5: an octave more, replacing the decoder's own softest detail;
@@ -68,6 +71,8 @@ class DetailConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("off", "transfer"):
             raise ValueError(f"DetailConfig.mode must be 'off' or 'transfer', got {self.mode!r}")
+        if self.sampling not in ("bilinear", "bicubic"):
+            raise ValueError(f"DetailConfig.sampling must be 'bilinear' or 'bicubic', got {self.sampling!r}")
         if self.blend not in ("each", "dominant"):
             raise ValueError(f"DetailConfig.blend must be 'each' or 'dominant', got {self.blend!r}")
         for name in ("occlusion_tolerance", "agreement_scale", "depth_edge"):
@@ -107,11 +112,11 @@ def _down_up(image: Tensor, low: tuple[int, int]) -> Tensor:
     return F.interpolate(small, size=(H, W), mode="bicubic", align_corners=False)
 
 
-def _sample(maps: Tensor, u: Tensor, v: Tensor, height: int, width: int) -> Tensor:
-    """Bilinear samples of ``maps`` ``(B, C, h, w)`` (pixel grid of ``height`` × ``width``) at pixel
-    coordinates ``u``, ``v`` ``(B, H, W)``: ``(B, C, H, W)``."""
+def _sample(maps: Tensor, u: Tensor, v: Tensor, height: int, width: int, mode: str = "bilinear") -> Tensor:
+    """Samples of ``maps`` ``(B, C, h, w)`` (pixel grid of ``height`` × ``width``) at pixel coordinates ``u``,
+    ``v`` ``(B, H, W)``: ``(B, C, H, W)``, ``mode`` ``bilinear`` or ``bicubic``."""
     grid = torch.stack([u * (2.0 / width) - 1.0, v * (2.0 / height) - 1.0], dim=-1)
-    return F.grid_sample(maps, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return F.grid_sample(maps, grid, mode=mode, padding_mode="border", align_corners=False)
 
 
 def _ray_planes(cameras: Cameras, height: int, width: int) -> list[Tensor]:
@@ -198,7 +203,8 @@ def transfer_detail(
         u_c, v_c = _pixels(context_cameras.K[:, v].float(), cam, inv_z)
         ld = _sample(ctx_log_depths[:, v:v + 1], u_c, v_c, context_cameras.height, context_cameras.width)[:, 0]
         visible = inside & ((torch.log(z.clamp_min(1e-6)) - ld).abs() < config.occlusion_tolerance)
-        colour = _sample(photos[:, v].float(), u_p, v_p, photo_cameras.height, photo_cameras.width)  # (B, 3, H, W)
+        colour = _sample(photos[:, v].float(), u_p, v_p, photo_cameras.height, photo_cameras.width,
+                         config.sampling)  # (B, 3, H, W)
         # the angle between the target ray and the photo's ray to x (|photo ray| = |cam|: w2c is rigid)
         view_ray = [x[k] - photo_cameras.centres[:, v, k, None, None].float() for k in range(3)]
         cos = (dirs[0] * view_ray[0] + dirs[1] * view_ray[1] + dirs[2] * view_ray[2]) \

@@ -15,6 +15,7 @@ import pytest
 from conftest import extracted_database
 from PIL import Image
 
+import ingest.sfm as sfm
 from ingest import ingest_any
 from ingest.detect import detect
 from ingest.formats import ImportOptions
@@ -51,16 +52,22 @@ def test_photos_of_one_size_from_different_exif_cameras_get_separate_intrinsics(
 
 
 class _Model:
-    def __init__(self, registered: int) -> None:
+    def __init__(self, registered: int, first_id: int = 1) -> None:
         self.registered = registered
+        self.first_id = first_id
 
     def num_reg_images(self) -> int:
         return self.registered
 
+    def reg_image_ids(self) -> list[int]:
+        return list(range(self.first_id, self.first_id + self.registered))
+
 
 def test_several_disconnected_models_keep_the_largest_and_say_so(tmp_path, monkeypatch):
-    models = {0: _Model(3), 1: _Model(7), 2: _Model(2)}
+    models = {0: _Model(3, 1), 1: _Model(7, 4), 2: _Model(2, 11)}
     monkeypatch.setattr(pycolmap, "incremental_mapping", lambda *a, **k: models)
+    # photos 2 and 5 match strongly, yet the mapper split them: one capture, worth the retries
+    monkeypatch.setattr(sfm, "_verified_pairs", lambda db: [(2, 5, sfm.LINK_MIN_INLIERS), (1, 2, 400)])
     report = IngestReport(source="photos", format="photos")
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("always")
