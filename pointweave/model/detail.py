@@ -51,7 +51,12 @@ class DetailConfig:
     depth_edge: float = 0.04
     """Log-depth range over the 2×2 working-resolution neighbourhood above which the transfer stops."""
     angle_sharpness: float = 40.0
-    """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x."""
+    """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x, for the agreement
+    test (and the colour unless :attr:`colour_sharpness` is set)."""
+    colour_sharpness: float | None = None
+    """The same weights for the colour taken from the photos (None: :attr:`angle_sharpness`); larger takes it
+    from the view nearest the target ray alone, where a mean over views blurs what their depths misalign,
+    while the agreement test still compares every view that sees x."""
     gain: float = 1.0
     """Scale of the transferred detail (1: as the photos hold it)."""
     gate_softness: float = 1.0
@@ -75,6 +80,8 @@ class DetailConfig:
             raise ValueError(f"DetailConfig.sampling must be 'bilinear' or 'bicubic', got {self.sampling!r}")
         if self.blend not in ("each", "dominant"):
             raise ValueError(f"DetailConfig.blend must be 'each' or 'dominant', got {self.blend!r}")
+        if self.colour_sharpness is not None and not self.colour_sharpness >= 0:
+            raise ValueError(f"DetailConfig.colour_sharpness must be >= 0 or None, got {self.colour_sharpness!r}")
         for name in ("occlusion_tolerance", "agreement_scale", "depth_edge"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DetailConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -190,6 +197,10 @@ def transfer_detail(
     square_sum = torch.zeros_like(colour_sum)
     weight_sum = torch.zeros(B, 1, H, W, dtype=base.dtype, device=base.device)
     seen = torch.zeros_like(weight_sum)
+    separate = config.colour_sharpness is not None and config.colour_sharpness != config.angle_sharpness
+    pick_sum = torch.zeros_like(colour_sum) if separate else colour_sum
+    pick_weight = torch.zeros_like(weight_sum) if separate else weight_sum
+    pick_log_max = torch.full_like(weight_sum, -1e30) if separate else None
     ctx_log_depths = torch.log(context_depths.float().clamp_min(1e-6))
     for v in range(V):
         w2c = photo_cameras.w2c[:, v].float()
@@ -209,11 +220,23 @@ def transfer_detail(
         view_ray = [x[k] - photo_cameras.centres[:, v, k, None, None].float() for k in range(3)]
         cos = (dirs[0] * view_ray[0] + dirs[1] * view_ray[1] + dirs[2] * view_ray[2]) \
             / torch.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + z * z).clamp_min(1e-9)
-        weight = (torch.exp(-config.angle_sharpness * (1.0 - cos.clamp(-1, 1))) * visible).unsqueeze(1)
+        off_axis = (1.0 - cos.clamp(-1, 1)).unsqueeze(1)
+        weight = torch.exp(-config.angle_sharpness * off_axis) * visible.unsqueeze(1)
         colour_sum += weight * colour
         square_sum += weight * colour * colour
         weight_sum += weight
         seen += visible.unsqueeze(1)
+        if separate:
+            # weights relative to the best view so far (an online softmax): a large sharpness would
+            # otherwise underflow every view's weight to 0 away from the photos' rays
+            log_pick = torch.where(visible.unsqueeze(1), -config.colour_sharpness * off_axis,
+                                   torch.full_like(off_axis, -1e30))
+            new_max = torch.maximum(pick_log_max, log_pick)
+            rescale = torch.exp(pick_log_max - new_max)
+            pick = torch.exp(log_pick - new_max) * visible.unsqueeze(1)
+            pick_sum.mul_(rescale).add_(pick * colour)
+            pick_weight.mul_(rescale).add_(pick)
+            pick_log_max = new_max
     total = weight_sum.clamp_min(1e-12)
     mean = colour_sum / total
     variance = (square_sum / total - mean * mean).clamp_min(0).mean(dim=1, keepdim=True)
@@ -224,7 +247,8 @@ def transfer_detail(
     gate = F.avg_pool2d(F.pad(gate, (radius, radius, 0, 0), mode="replicate"), (1, 2 * radius + 1), stride=1)
     gate = F.avg_pool2d(F.pad(gate, (0, 0, radius, radius), mode="replicate"), (2 * radius + 1, 1), stride=1)
     # where no photo sees x the decoder's image fills in, so the high-pass has no step at the boundary
-    colour = torch.where(seen >= 1, mean, base)
+    picked = pick_sum / pick_weight.clamp_min(1e-12) if separate else mean
+    colour = torch.where(seen >= 1, picked, base)
     if config.decoder_agreement_scale > 0:
         coarse = _down_up(colour, (h, w))
         error = ((coarse - base) ** 2).mean(dim=1, keepdim=True)
