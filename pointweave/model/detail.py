@@ -65,9 +65,9 @@ class DetailConfig:
     """A frame blended from two context sets (a fly-through's cross-fade): ``each`` lifts every set's render
     and blends the results; ``dominant`` blends the working-size renders and takes the detail from the
     heavier set only (one transfer a frame)."""
-    sampling: Literal["bilinear", "bicubic"] = "bilinear"
-    """How the photos are sampled at each output pixel's projection (bicubic keeps more of a photo's finest
-    detail through the sub-pixel shift; bilinear halves it at a half-pixel offset)."""
+    sampling: Literal["bilinear", "bicubic"] = "bicubic"
+    """How the photos are sampled at each output pixel's projection: bicubic keeps more of a photo's finest
+    detail through the sub-pixel shift (bilinear halves it at a half-pixel offset)."""
     cutoff: float = 0.0
     """The band taken from the photos starts at this fraction of the working resolution (1: only what the
     working resolution cannot hold; 0.5: an octave more, replacing the decoder's own softest detail;
@@ -149,6 +149,37 @@ def _pixels(K: Tensor, cam: list[Tensor], inv_z: Tensor) -> tuple[Tensor, Tensor
 
 
 @torch.no_grad()
+def _smooth_depth(log_depth: Tensor, depth_edge: float, height: int, width: int) -> Tensor:
+    """``(B, 1, height, width)`` 1 where the log-depth range over the 2×2 working-resolution neighbourhood of
+    ``log_depth`` ``(B, 1, h, w)`` is below ``depth_edge``, else 0 (nearest-upsampled)."""
+    pooled_max = F.max_pool2d(F.pad(log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
+    pooled_min = -F.max_pool2d(F.pad(-log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
+    spread = F.max_pool2d(F.pad(pooled_max - pooled_min, (1, 0, 1, 0), mode="replicate"), 2, stride=1)
+    return F.interpolate((spread < depth_edge).float(), size=(height, width), mode="nearest")
+
+
+def _soften(gate: Tensor, radius: int) -> Tensor:
+    """``gate`` ``(B, 1, H, W)`` box-averaged over ``2 radius + 1`` pixels (separably, edges replicated)."""
+    # a hard 0/1 boundary would itself be drawn as an edge, and a patchy one as blotches
+    gate = F.avg_pool2d(F.pad(gate, (radius, radius, 0, 0), mode="replicate"), (1, 2 * radius + 1), stride=1)
+    return F.avg_pool2d(F.pad(gate, (0, 0, radius, radius), mode="replicate"), (2 * radius + 1, 1), stride=1)
+
+
+def _add_view(colour_sum: Tensor, weight_sum: Tensor, log_max: Tensor, log_weight: Tensor, visible: Tensor,
+              colour: Tensor) -> Tensor:
+    """Adds one view's ``colour`` ``(B, 3, H, W)`` with weight exp(``log_weight``) where ``visible`` to the sums
+    (in place), both kept relative to the largest weight so far ``log_max`` ``(B, 1, H, W)`` (an online
+    softmax: a large sharpness would otherwise underflow every view's weight to 0 away from the photos' rays).
+    Returns the new ``log_max``."""
+    log_weight = torch.where(visible, log_weight, torch.full_like(log_weight, -1e30))
+    new_max = torch.maximum(log_max, log_weight)
+    rescale = torch.exp(log_max - new_max)
+    weight = torch.exp(log_weight - new_max) * visible
+    colour_sum.mul_(rescale).add_(weight * colour)
+    weight_sum.mul_(rescale).add_(weight)
+    return new_max
+
+
 def transfer_detail(
     image: Tensor,
     depth: Tensor,
@@ -179,12 +210,7 @@ def transfer_detail(
     if config.mode == "off":
         return base, torch.zeros(B, 1, H, W, dtype=base.dtype, device=base.device)
     log_depth = torch.log(depth.float().clamp_min(1e-6)).unsqueeze(1)  # (B, 1, h, w)
-    # depth edges: the log-depth range over each 2x2 neighbourhood of the working grid, then upsampled
-    pooled_max = F.max_pool2d(F.pad(log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
-    pooled_min = -F.max_pool2d(F.pad(-log_depth, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
-    spread = F.max_pool2d(F.pad(pooled_max - pooled_min, (1, 0, 1, 0), mode="replicate"), 2, stride=1)
-    smooth = (spread < config.depth_edge).float()
-    smooth = F.interpolate(smooth, size=(H, W), mode="nearest")
+    smooth = _smooth_depth(log_depth, config.depth_edge, H, W)
     depth_hi = torch.exp(F.interpolate(log_depth, size=(H, W), mode="bilinear", align_corners=False))[:, 0]
     # per coordinate planes (B, H, W) rather than (B, HW, 3) @ (3, 3): a 3x3 matrix product per pixel is
     # memory-bound either way, and the planes skip the batched-matmul and concatenation overheads
@@ -215,7 +241,7 @@ def transfer_detail(
         ld = _sample(ctx_log_depths[:, v:v + 1], u_c, v_c, context_cameras.height, context_cameras.width)[:, 0]
         visible = inside & ((torch.log(z.clamp_min(1e-6)) - ld).abs() < config.occlusion_tolerance)
         colour = _sample(photos[:, v].float(), u_p, v_p, photo_cameras.height, photo_cameras.width,
-                         config.sampling)  # (B, 3, H, W)
+                         config.sampling).clamp_(0.0, 1.0)  # (B, 3, H, W); bicubic overshoots at edges
         # the angle between the target ray and the photo's ray to x (|photo ray| = |cam|: w2c is rigid)
         view_ray = [x[k] - photo_cameras.centres[:, v, k, None, None].float() for k in range(3)]
         cos = (dirs[0] * view_ray[0] + dirs[1] * view_ray[1] + dirs[2] * view_ray[2]) \
@@ -227,25 +253,14 @@ def transfer_detail(
         weight_sum += weight
         seen += visible.unsqueeze(1)
         if separate:
-            # weights relative to the best view so far (an online softmax): a large sharpness would
-            # otherwise underflow every view's weight to 0 away from the photos' rays
-            log_pick = torch.where(visible.unsqueeze(1), -config.colour_sharpness * off_axis,
-                                   torch.full_like(off_axis, -1e30))
-            new_max = torch.maximum(pick_log_max, log_pick)
-            rescale = torch.exp(pick_log_max - new_max)
-            pick = torch.exp(log_pick - new_max) * visible.unsqueeze(1)
-            pick_sum.mul_(rescale).add_(pick * colour)
-            pick_weight.mul_(rescale).add_(pick)
-            pick_log_max = new_max
+            pick_log_max = _add_view(pick_sum, pick_weight, pick_log_max, -config.colour_sharpness * off_axis,
+                                     visible.unsqueeze(1), colour)
     total = weight_sum.clamp_min(1e-12)
     mean = colour_sum / total
     variance = (square_sum / total - mean * mean).clamp_min(0).mean(dim=1, keepdim=True)
     agree = 1.0 / (1.0 + variance / config.agreement_scale ** 2)
     gate = torch.where(seen >= 2, agree, torch.full_like(agree, config.single_view_gate)) * (seen >= 1) * smooth
-    # a soft gate: a hard 0/1 boundary would itself be drawn as an edge, and a patchy one as blotches
-    radius = max(1, round(config.gate_softness * H / h))
-    gate = F.avg_pool2d(F.pad(gate, (radius, radius, 0, 0), mode="replicate"), (1, 2 * radius + 1), stride=1)
-    gate = F.avg_pool2d(F.pad(gate, (0, 0, radius, radius), mode="replicate"), (2 * radius + 1, 1), stride=1)
+    gate = _soften(gate, max(1, round(config.gate_softness * H / h)))
     # where no photo sees x the decoder's image fills in, so the high-pass has no step at the boundary
     picked = pick_sum / pick_weight.clamp_min(1e-12) if separate else mean
     colour = torch.where(seen >= 1, picked, base)

@@ -223,3 +223,20 @@ def test_colour_sharpness_must_be_non_negative():
         DetailConfig(colour_sharpness=-1.0)
     with pytest.raises(ValueError, match="colour_sharpness"):
         DetailConfig(colour_sharpness=float("nan"))
+
+
+def test_bicubic_sampling_keeps_more_of_the_photos_detail_than_bilinear_and_stays_in_range():
+    # photos offset by a fraction of a pixel from the output grid: bilinear averages neighbouring texels
+    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, truth = _setup(offsets=(-0.013, 0.021))
+    scores, outs = {}, {}
+    for sampling in ("bilinear", "bicubic"):
+        out, _ = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
+                                 DetailConfig(cutoff=0.0, sampling=sampling))
+        inner = out[..., 16:-16, 16:-16]
+        outs[sampling] = out
+        scores[sampling] = _psnr(inner, truth[..., 16:-16, 16:-16])
+    assert scores["bicubic"] > scores["bilinear"] + 0.3
+    assert float(outs["bicubic"].min()) >= -0.05 and float(outs["bicubic"].max()) <= 1.05
+    assert DetailConfig().sampling == "bicubic"
+    with pytest.raises(ValueError, match="sampling"):
+        DetailConfig(sampling="nearest")
