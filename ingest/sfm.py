@@ -34,9 +34,9 @@ __all__ = ["choose_matching", "exhaustive_pairs", "sequential_pairs", "map_with_
 
 SEPARATE_MIN_REGISTERED = 0.95
 """Share of the photos the disconnected models must hold together for :func:`separate_scenes`."""
-LINK_MIN_INLIERS = 30
-"""A verified pair with at least this many inliers (the mapper's default for registering a photo) links
-the models its two photos are in."""
+LINK_MIN_INLIERS = 15
+"""A verified pair with at least this many inliers (what the relaxed pass needs to register a photo, and
+COLMAP's own bar for verifying a pair) links the models its two photos are in."""
 
 
 def _looks_ordered(paths: Sequence[Path]) -> bool:
@@ -246,11 +246,15 @@ def separate_scenes(models: Sequence[Iterable[int]], pairs: Iterable[tuple[int, 
     """Whether the disconnected ``models`` (each its registered image ids) of ``n`` photos are separate scenes
     that no retry can join: together they register at least :data:`SEPARATE_MIN_REGISTERED` of the photos and
     no verified pair ``(image_id, image_id, inliers)`` with :data:`LINK_MIN_INLIERS` inliers or more has its
-    photos in two different models (a folder of two buildings, where a retry would match and map
-    everything again for nothing)."""
+    photos in two different models, nor any photo two models share (a folder of two buildings, where a retry
+    would match and map everything again for nothing)."""
     if len(models) < 2:
         return False
-    model_of = {image_id: index for index, ids in enumerate(models) for image_id in ids}
+    model_of: dict[int, int] = {}
+    for index, ids in enumerate(models):
+        for image_id in ids:
+            if model_of.setdefault(image_id, index) != index:
+                return False  # a photo in two models: pieces of one scene
     if len(model_of) < SEPARATE_MIN_REGISTERED * n:
         return False
     return not any(count >= LINK_MIN_INLIERS and a in model_of and b in model_of and model_of[a] != model_of[b]
@@ -313,7 +317,6 @@ def _wide_baseline_pass(features_db: Path, image_dir: Path, work: Path, prepared
         if key in before:
             report.details[key] = before[key]
     return _map(db, image_dir, work, len(prepared), wide, report, passes=(True,), label="wide-baseline")
-
 
 
 def map_with_retries(db: Path, features_db: Path, image_dir: Path, work: Path, prepared: list, mode: str,

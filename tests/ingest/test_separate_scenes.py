@@ -46,6 +46,12 @@ def test_one_model_or_many_photos_left_out_is_not_separate_scenes():
     assert separate_scenes([range(1, 101), range(101, 201)], [(5, 250, 999)], 200)
 
 
+def test_models_that_share_a_photo_are_pieces_of_one_scene():
+    # the relaxed pass can return overlapping models (seen on procedural photos): one scene broken up
+    assert not separate_scenes([range(1, 101), range(100, 201)], [], 200)
+    assert separate_scenes([range(1, 101), range(101, 201)], [], 200)
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.integers(0, 3), min_size=2, max_size=40),
        st.lists(st.tuples(st.integers(0, 39), st.integers(0, 39), st.integers(0, 2 * LINK_MIN_INLIERS)),
