@@ -12,7 +12,7 @@ stage table (the Ray run's ``workers`` stage: starting Ray and the workers, ship
 the frames it rendered, its busy seconds, its encodes and the sets it encoded on the side for the refinement
 memo; then whether every frame is identical (the PNGs compared as arrays) to a single process with the
 workers' one thread (run too when ``--single-threads`` is not 1: torch's sums round differently with
-another thread count, so that one may differ in a few pixels by a level or so). Needs
+another thread count, so that one may differ in a few pixels, by more where a hard test flips). Needs
 ``pip install -e '.[cluster]'``. Not a test.
 """
 
