@@ -51,12 +51,7 @@ class DetailConfig:
     depth_edge: float = 0.04
     """Log-depth range over the 2×2 working-resolution neighbourhood above which the transfer stops."""
     angle_sharpness: float = 40.0
-    """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x, for the agreement
-    test (and the colour unless :attr:`colour_sharpness` is set)."""
-    colour_sharpness: float | None = None
-    """The same weights for the colour taken from the photos (None: :attr:`angle_sharpness`); larger takes it
-    from the view nearest the target ray alone, where a mean over views blurs what their depths misalign,
-    while the agreement test still compares every view that sees x."""
+    """View weights exp(−s (1 − cos θ)), θ between the target ray and the view's ray to x."""
     gain: float = 1.0
     """Scale of the transferred detail (1: as the photos hold it)."""
     gate_softness: float = 1.0
@@ -80,8 +75,6 @@ class DetailConfig:
             raise ValueError(f"DetailConfig.sampling must be 'bilinear' or 'bicubic', got {self.sampling!r}")
         if self.blend not in ("each", "dominant"):
             raise ValueError(f"DetailConfig.blend must be 'each' or 'dominant', got {self.blend!r}")
-        if self.colour_sharpness is not None and not self.colour_sharpness >= 0:
-            raise ValueError(f"DetailConfig.colour_sharpness must be >= 0 or None, got {self.colour_sharpness!r}")
         for name in ("occlusion_tolerance", "agreement_scale", "depth_edge"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DetailConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -148,7 +141,6 @@ def _pixels(K: Tensor, cam: list[Tensor], inv_z: Tensor) -> tuple[Tensor, Tensor
     return u, v
 
 
-@torch.no_grad()
 def _smooth_depth(log_depth: Tensor, depth_edge: float, height: int, width: int) -> Tensor:
     """``(B, 1, height, width)`` 1 where the log-depth range over the 2×2 working-resolution neighbourhood of
     ``log_depth`` ``(B, 1, h, w)`` is below ``depth_edge``, else 0 (nearest-upsampled)."""
@@ -165,21 +157,7 @@ def _soften(gate: Tensor, radius: int) -> Tensor:
     return F.avg_pool2d(F.pad(gate, (0, 0, radius, radius), mode="replicate"), (2 * radius + 1, 1), stride=1)
 
 
-def _add_view(colour_sum: Tensor, weight_sum: Tensor, log_max: Tensor, log_weight: Tensor, visible: Tensor,
-              colour: Tensor) -> Tensor:
-    """Adds one view's ``colour`` ``(B, 3, H, W)`` with weight exp(``log_weight``) where ``visible`` to the sums
-    (in place), both kept relative to the largest weight so far ``log_max`` ``(B, 1, H, W)`` (an online
-    softmax: a large sharpness would otherwise underflow every view's weight to 0 away from the photos' rays).
-    Returns the new ``log_max``."""
-    log_weight = torch.where(visible, log_weight, torch.full_like(log_weight, -1e30))
-    new_max = torch.maximum(log_max, log_weight)
-    rescale = torch.exp(log_max - new_max)
-    weight = torch.exp(log_weight - new_max) * visible
-    colour_sum.mul_(rescale).add_(weight * colour)
-    weight_sum.mul_(rescale).add_(weight)
-    return new_max
-
-
+@torch.no_grad()
 def transfer_detail(
     image: Tensor,
     depth: Tensor,
@@ -223,10 +201,6 @@ def transfer_detail(
     square_sum = torch.zeros_like(colour_sum)
     weight_sum = torch.zeros(B, 1, H, W, dtype=base.dtype, device=base.device)
     seen = torch.zeros_like(weight_sum)
-    separate = config.colour_sharpness is not None and config.colour_sharpness != config.angle_sharpness
-    pick_sum = torch.zeros_like(colour_sum) if separate else colour_sum
-    pick_weight = torch.zeros_like(weight_sum) if separate else weight_sum
-    pick_log_max = torch.full_like(weight_sum, -1e30) if separate else None
     ctx_log_depths = torch.log(context_depths.float().clamp_min(1e-6))
     for v in range(V):
         w2c = photo_cameras.w2c[:, v].float()
@@ -246,15 +220,11 @@ def transfer_detail(
         view_ray = [x[k] - photo_cameras.centres[:, v, k, None, None].float() for k in range(3)]
         cos = (dirs[0] * view_ray[0] + dirs[1] * view_ray[1] + dirs[2] * view_ray[2]) \
             / torch.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + z * z).clamp_min(1e-9)
-        off_axis = (1.0 - cos.clamp(-1, 1)).unsqueeze(1)
-        weight = torch.exp(-config.angle_sharpness * off_axis) * visible.unsqueeze(1)
+        weight = (torch.exp(-config.angle_sharpness * (1.0 - cos.clamp(-1, 1))) * visible).unsqueeze(1)
         colour_sum += weight * colour
         square_sum += weight * colour * colour
         weight_sum += weight
         seen += visible.unsqueeze(1)
-        if separate:
-            pick_log_max = _add_view(pick_sum, pick_weight, pick_log_max, -config.colour_sharpness * off_axis,
-                                     visible.unsqueeze(1), colour)
     total = weight_sum.clamp_min(1e-12)
     mean = colour_sum / total
     variance = (square_sum / total - mean * mean).clamp_min(0).mean(dim=1, keepdim=True)
@@ -262,8 +232,7 @@ def transfer_detail(
     gate = torch.where(seen >= 2, agree, torch.full_like(agree, config.single_view_gate)) * (seen >= 1) * smooth
     gate = _soften(gate, max(1, round(config.gate_softness * H / h)))
     # where no photo sees x the decoder's image fills in, so the high-pass has no step at the boundary
-    picked = pick_sum / pick_weight.clamp_min(1e-12) if separate else mean
-    colour = torch.where(seen >= 1, picked, base)
+    colour = torch.where(seen >= 1, mean, base)
     if config.decoder_agreement_scale > 0:
         coarse = _down_up(colour, (h, w))
         error = ((coarse - base) ** 2).mean(dim=1, keepdim=True)

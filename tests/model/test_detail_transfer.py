@@ -171,59 +171,11 @@ def test_levels_and_bad_configs():
             DetailConfig(**bad)
 
 
-def _tinted_far_view():
-    """Two views, the near one (0.05 from the target) true, the far one (0.4) seeing the plane 30 % darker."""
-    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, truth = _setup(offsets=(-0.05, 0.4))
-    photos = photos.clone()
-    photos[:, 1] *= 0.7
-    return image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, truth
-
-
-def test_a_sharp_colour_weight_takes_the_nearest_view_while_agreement_still_sees_both():
-    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, truth = _tinted_far_view()
-    open_gate = dict(cutoff=0.0, agreement_scale=10.0, decoder_agreement_scale=0.0, angle_sharpness=5.0)
-    mean_out, mean_gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
-                                          DetailConfig(**open_gate))
-    pick_out, pick_gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
-                                          DetailConfig(**open_gate, colour_sharpness=1e5))
-    assert torch.equal(mean_gate, pick_gate)  # the gate does not depend on the colour weights
-    inner = (slice(None), slice(None), slice(16, -16), slice(16, -16))
-    assert _psnr(pick_out[inner], truth[inner]) > _psnr(mean_out[inner], truth[inner]) + 6
-    assert _psnr(pick_out[inner], truth[inner]) > 30
-    # None and a value equal to angle_sharpness are the same weights
-    same, _ = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
-                              DetailConfig(**open_gate, colour_sharpness=5.0))
-    assert torch.equal(same, mean_out)
-
-
-def test_a_disagreeing_far_view_still_closes_the_gate_under_a_sharp_colour_weight():
-    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, _ = _tinted_far_view()
-    photos[:, 1] = 1.0 - photos[:, 1]  # the far view now contradicts the near one everywhere
-    config = DetailConfig(cutoff=0.0, angle_sharpness=5.0, decoder_agreement_scale=0.0, agreement_scale=0.05)
-    _, agree_gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, config)
-    _, pick_gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
-                                   DetailConfig(**{**config.__dict__, "colour_sharpness": 1e5}))
-    both_see = pick_gate[..., 16:-16, 64:-16]  # the far view sees the right half of the target's view
-    assert torch.equal(agree_gate, pick_gate) and float(both_see.max()) < 0.3
-
-
-@settings(max_examples=25, deadline=None)
-@given(sharpness=st.one_of(st.just(0.0), st.just(1e9), st.floats(0.0, 1e7, allow_nan=False)),
-       offset=st.floats(-1.5, 1.5, allow_nan=False))
-def test_colour_weights_stay_finite_and_in_range_at_any_sharpness(sharpness, offset):
-    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, _ = _setup(offsets=(offset, -offset + 0.3))
-    out, gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams,
-                                DetailConfig(cutoff=0.0, colour_sharpness=sharpness))
-    assert torch.isfinite(out).all() and torch.isfinite(gate).all()
-    assert float(out.min()) > -0.6 and float(out.max()) < 1.6
-
-
-def test_colour_sharpness_must_be_non_negative():
-    with pytest.raises(ValueError, match="colour_sharpness"):
-        DetailConfig(colour_sharpness=-1.0)
-    with pytest.raises(ValueError, match="colour_sharpness"):
-        DetailConfig(colour_sharpness=float("nan"))
-
+def test_the_transfer_builds_no_autograd_graph():
+    image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams, _ = _setup()
+    image_lo = image_lo.clone().requires_grad_(True)
+    out, gate = transfer_detail(image_lo, depth_lo, target, photos, photo_cams, ctx_depths, ctx_cams)
+    assert not out.requires_grad and not gate.requires_grad
 
 def test_bicubic_sampling_keeps_more_of_the_photos_detail_than_bilinear_and_stays_in_range():
     # photos offset by a fraction of a pixel from the output grid: bilinear averages neighbouring texels
