@@ -27,11 +27,13 @@ import torch
 
 from pipelines.evaluation.evaluate import spread_index
 from pipelines.evaluation.metrics import edge_scores, psnr, sharpness_ratio, ssim
+from pipelines.render.photo_cache import fit_photo
+from pointweave.cameras import Cameras
 from pointweave.model.detail import DetailConfig, transfer_detail
 from pointweave.model.refine import support_count
 from pointweave.pretrained import load_model
 from pointweave.scene import Scene
-from pointweave.views import prepare_views, prepare_with_support
+from pointweave.views import fit_image, prepare_views, prepare_with_support
 
 METHODS = ["bicubic", "direct", "detail"]
 
@@ -55,6 +57,33 @@ def _scores(pred: torch.Tensor, gt: torch.Tensor) -> dict[str, float]:
             "edge_p": float(p), "edge_r": float(r)}
 
 
+def _photos(scene: Scene, context: list[int], ctx_hi, long: int, scale: float, enlarge: str):
+    """The context photos at ``scale`` times the output size (``enlarge``: how a smaller Scene photo is
+    enlarged; ``cap``: never larger than the Scene's photo; ``band``: fitted to the output size, then
+    enlarged with Lanczos, as the fly-through fetches them, ``pipelines/render/photo_cache.py``, but at the
+    output size even where the Scene's photo is smaller), with their cameras."""
+    if enlarge == "band":  # as the fly-through does: fitted to the output size, then enlarged with Lanczos
+        photos = [fit_photo(scene.load_image(i), scene.views[i].K, (ctx_hi.cameras.height, ctx_hi.cameras.width),
+                            scale) for i in context]
+        size = photos[0][0].shape[:2]
+        return (torch.stack([torch.from_numpy(p[0]).permute(2, 0, 1) for p in photos])[None],
+                Cameras(torch.stack([torch.from_numpy(p[1]).float() for p in photos])[None], ctx_hi.cameras.w2c,
+                        *size))
+    size = _size(scene, round(long * scale))
+    if enlarge == "cap":
+        view = scene.views[context[0]]
+        size = _size(scene, min(round(long * scale), max(view.width, view.height)))
+    if size == (ctx_hi.cameras.height, ctx_hi.cameras.width):
+        return ctx_hi.images, ctx_hi.cameras
+    images, Ks = [], []
+    for i in context:
+        image, K = fit_image(scene.load_image(i), scene.views[i].K, *size,
+                             enlarge="lanczos" if enlarge == "lanczos" else "bilinear")
+        images.append(torch.from_numpy(image).permute(2, 0, 1))
+        Ks.append(torch.from_numpy(K).float())
+    return torch.stack(images)[None], Cameras(torch.stack(Ks)[None], ctx_hi.cameras.w2c, *size)
+
+
 def probe_scene(model, scene: Scene, args, config: DetailConfig, strip_dir: Path | None) -> list[dict]:
     lo, hi = _size(scene, args.work), _size(scene, args.long)
     index = spread_index(scene, gap=2, count=args.entries)
@@ -75,11 +104,15 @@ def probe_scene(model, scene: Scene, args, config: DetailConfig, strip_dir: Path
                       else torch.zeros_like(tgt_hi.images[:, 0]))
             t_direct = time.perf_counter() - t0
             t0 = time.perf_counter()
-            lifted, gate = transfer_detail(out_lo.image[:, 0], out_lo.depth[:, 0], tgt_hi.cameras[:, 0],
-                                           ctx_hi.images, ctx_hi.cameras, points.depths, points.cameras, config)
+            photos, photo_cameras = _photos(scene, entry["context"], ctx_hi, args.long, config.photo_scale, "band")
+            lifted, gate = transfer_detail(out_lo.image[:, 0], out_lo.depth[:, 0], tgt_hi.cameras[:, 0], photos,
+                                           photo_cameras, points.depths, points.cameras, config)
             t_detail = time.perf_counter() - t0
-            extra = [transfer_detail(out_lo.image[:, 0], out_lo.depth[:, 0], tgt_hi.cameras[:, 0], ctx_hi.images,
-                                     ctx_hi.cameras, points.depths, points.cameras, other)[0] for other in args.others]
+            extra = []
+            for other, enlarge in zip(args.others, args.enlarge, strict=True):
+                photos, photo_cameras = _photos(scene, entry["context"], ctx_hi, args.long, other.photo_scale, enlarge)
+                extra.append(transfer_detail(out_lo.image[:, 0], out_lo.depth[:, 0], tgt_hi.cameras[:, 0], photos,
+                                             photo_cameras, points.depths, points.cameras, other)[0])
             bicubic, _ = transfer_detail(out_lo.image[:, 0], out_lo.depth[:, 0], tgt_hi.cameras[:, 0],
                                          ctx_hi.images, ctx_hi.cameras, points.depths, points.cameras,
                                          dataclasses.replace(config, mode="off"))
@@ -100,6 +133,14 @@ def probe_scene(model, scene: Scene, args, config: DetailConfig, strip_dir: Path
     return rows
 
 
+def _value(name: str, text: str):
+    """A DetailConfig field's value from the command line."""
+    kind = {f.name: f.type for f in dataclasses.fields(DetailConfig)}[name]
+    if kind == "bool":
+        return text.lower() in ("1", "true", "yes")
+    return int(text) if kind == "int" else float(text) if kind == "float" else text
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+", type=Path)
@@ -118,14 +159,18 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
-        overrides[name] = value if name in ("mode", "sampling", "blend") else float(value)
+        overrides[name] = _value(name, value)
     config = DetailConfig(**overrides)
-    args.others = []
+    args.others, args.enlarge = [], []
     for i, text in enumerate(args.also, 1):
-        more = dict(overrides)
+        more, enlarge = dict(overrides), "band"
         for item in text.split():
             name, value = item.split("=", 1)
-            more[name] = value if name in ("mode", "sampling", "blend") else float(value)
+            if name == "enlarge":  # how photo_scale's copy is made: lanczos, bilinear, or cap (Scene photo size)
+                enlarge = value
+            else:
+                more[name] = _value(name, value)
+        args.enlarge.append(enlarge)
         args.others.append(DetailConfig(**more))
         METHODS.append(f"detail{i}")
         print(f"detail{i}: {text}")

@@ -8,6 +8,7 @@ anything produced in the normalized frame can be mapped back to the input world.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -83,16 +84,19 @@ def fit_intrinsics(K: np.ndarray, height0: int, width0: int, height: int, width:
     return resize_intrinsics(crop_intrinsics(Kt, left, top), width / cw, height / ch).numpy()
 
 
-def fit_image(image: np.ndarray, K: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+def fit_image(image: np.ndarray, K: np.ndarray, height: int, width: int,
+              enlarge: Literal["bilinear", "lanczos"] = "bilinear") -> tuple[np.ndarray, np.ndarray]:
     """Centre-crop to the target aspect, then resize (LagerNVS order), updating ``K``.
 
     ``image`` ``(H0, W0, 3)`` float, ``K`` ``(3, 3)`` pixels -> ``(height, width, 3)`` and new ``K``.
-    Downscaling uses area interpolation (anti-aliased), upscaling bilinear.
+    Downscaling uses area interpolation (anti-aliased), upscaling ``enlarge`` (the network's inputs:
+    bilinear, as it was trained; photos sampled for their detail: Lanczos, which keeps their finest
+    detail through the enlargement).
     """
     h0, w0 = image.shape[:2]
     left, top, cw, ch = center_crop_box(h0, w0, height, width)
     crop = image[top:top + ch, left:left + cw]
-    interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
+    interp = cv2.INTER_AREA if cw > width else (cv2.INTER_LANCZOS4 if enlarge == "lanczos" else cv2.INTER_LINEAR)
     out = cv2.resize(crop, (width, height), interpolation=interp)
     return np.clip(out, 0.0, 1.0).astype(np.float32), fit_intrinsics(K, h0, w0, height, width)
 

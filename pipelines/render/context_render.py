@@ -149,15 +149,23 @@ class ContextRenderer:
     def lift(self, key: frozenset, points, out, cams: Cameras, size: tuple[int, int]) -> Tensor:
         """The working-size render ``out`` of set ``key`` lifted to ``size`` with its photos' detail: ``(3, H, W)``."""
         t0 = time.perf_counter()
-        if self._photos is None or self._photos.size != self._photo_size(size):
-            self._photos = PhotoCache(self.scene, self._photo_size(size), device=self.device)
+        if self._photos is None or self._photos.fit_size != self._photo_size(size):
+            self._photos = PhotoCache(self.scene, self._photo_size(size), device=self.device,
+                                      oversample=self.detail.photo_scale)
         photos, K_photos = self._photos.stack(self.plan.orders[key])
         photo_cams = Cameras(K_photos, points.cameras.w2c.float(), *self._photos.size)
+        t1 = time.perf_counter()
         with torch.inference_mode():
             image, _ = transfer_detail(out.image[:, 0], out.depth[:, 0], cams[:, 0], photos, photo_cams,
                                        points.depths, points.cameras, self.detail)
-        self.model_timings["detail"] = self.model_timings.get("detail", 0.0) + time.perf_counter() - t0
+        self.model_timings["photos"] = self.model_timings.get("photos", 0.0) + t1 - t0
+        self.model_timings["detail"] = self.model_timings.get("detail", 0.0) + time.perf_counter() - t1
         return image[0]
+
+    @property
+    def photo_loads(self) -> int:
+        """Photos read and fitted for detail transfer so far."""
+        return self._photos.loads if self._photos is not None else 0
 
     def _photo_size(self, size: tuple[int, int]) -> tuple[int, int]:
         view = self.scene.views[0]

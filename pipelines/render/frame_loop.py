@@ -72,15 +72,26 @@ def probe_estimate(renderer: ContextRenderer, plan: ContextPlan, w2c: Tensor, K:
     """Render the first frame as a probe and print what the whole video will take, before it starts."""
     t0 = time.perf_counter()
     enc0 = renderer.encode_s
+    detail0, photos0 = (renderer.model_timings.get(k, 0.0) for k in ("detail", "photos"))
     first = next(renderer.frames(w2c[:1], K[:1], out_size, plan_frames=plan.frames[:1]))
     probe_s = time.perf_counter() - t0
     encode_s = renderer.encode_s - enc0
+    detail_s = renderer.model_timings.get("detail", 0.0) - detail0
+    photos_s = renderer.model_timings.get("photos", 0.0) - photos0  # read and fitted once per photo
     parts0 = len(plan.frames[0].parts)
     render_part = max(probe_s - encode_s, 1e-6) / parts0
     encodes_done = renderer.cache.encoded
     per_encode = encode_s / max(encodes_done, 1)
     parts = sum(len(f.parts) for f in plan.frames)
-    estimate = render_part * parts + per_encode * max(0, plan.distinct_sets - encodes_done)
+    # a cross-fade frame blending the working-size renders lifts one set ("dominant"): one detail
+    # transfer a frame, not one a set
+    one_lift = renderer.detail is not None and renderer.detail.blend == "dominant"
+    lifts, lifts0 = (len(plan.frames), 1) if one_lift else (parts, parts0)
+    network_part = max(probe_s - encode_s - detail_s - photos_s, 0.0) / parts0
+    loaded = renderer.photo_loads
+    photos_left = len({v for views in plan.orders.values() for v in views}) - loaded if loaded else 0
+    estimate = (network_part * parts + detail_s / lifts0 * lifts + photos_s / max(loaded, 1) * max(0, photos_left)
+                + per_encode * max(0, plan.distinct_sets - encodes_done))
     info = {"probe_s": probe_s, "render_s_per_set_frame": render_part, "encode_s_per_set": per_encode,
             "estimate_s": estimate}
     say(progress, f"{w2c.shape[0]} frames at {out_size[1]}x{out_size[0]} from {plan.distinct_sets} context "

@@ -16,7 +16,7 @@ from torch import Tensor
 from pointweave.scene import Scene
 from pointweave.views import fit_image
 
-__all__ = ["PhotoCache", "photo_size"]
+__all__ = ["PhotoCache", "fit_photo", "photo_size"]
 
 
 def photo_size(encode_size: tuple[int, int], output_size: tuple[int, int],
@@ -30,22 +30,39 @@ def photo_size(encode_size: tuple[int, int], output_size: tuple[int, int],
     return max(8, int(round(he * scale))), max(8, int(round(we * scale)))
 
 
+def fit_photo(image: np.ndarray, K: np.ndarray, size: tuple[int, int], oversample: float = 1.0) -> tuple[
+        np.ndarray, np.ndarray]:
+    """``image`` ``(H0, W0, 3)`` fitted to ``size`` ``(H, W)`` (so it holds no finer detail than that size can),
+    then enlarged ``oversample`` times with Lanczos (:attr:`~pointweave.model.detail.DetailConfig.photo_scale`:
+    a bicubic sample of the copy is close to an ideal interpolation of the photo); with ``K`` to match."""
+    image, K = fit_image(image, K, *size)
+    if oversample > 1.0:
+        image, K = fit_image(image, K, int(round(size[0] * oversample)), int(round(size[1] * oversample)),
+                             enlarge="lanczos")
+    return image, K
+
+
 class PhotoCache:
-    """Photos of ``scene`` fitted (centre crop to the aspect, then resized) to ``size`` ``(H, W)``."""
+    """Photos of ``scene`` fitted (:func:`fit_photo`) to ``size`` ``(H, W)``, held at ``oversample`` times it
+    (:attr:`size` is that held size)."""
 
     def __init__(self, scene: Scene, size: tuple[int, int], capacity: int = 12,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", oversample: float = 1.0) -> None:
+        self.fit_size, self.oversample = size, oversample
+        size = (int(round(size[0] * oversample)), int(round(size[1] * oversample))) if oversample > 1 else size
         self.scene, self.size, self.capacity = scene, size, max(1, capacity)
         self.device = torch.device(device)
         self._photos: OrderedDict[int, tuple[Tensor, Tensor]] = OrderedDict()
+        self.loads = 0  # photos read and fitted (misses)
 
     def get(self, view: int) -> tuple[Tensor, Tensor]:
         """``(image (3, H, W) float32 in [0, 1], K (3, 3) float32)`` of Scene view ``view``."""
         if view in self._photos:
             self._photos.move_to_end(view)
             return self._photos[view]
-        image, K = fit_image(self.scene.load_image(view), np.asarray(self.scene.views[view].K, dtype=np.float64),
-                             *self.size)
+        self.loads += 1
+        image, K = fit_photo(self.scene.load_image(view), np.asarray(self.scene.views[view].K, dtype=np.float64),
+                             self.fit_size, self.oversample)
         entry = (torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).to(self.device),
                  torch.from_numpy(np.asarray(K, dtype=np.float32)).to(self.device))
         self._photos[view] = entry

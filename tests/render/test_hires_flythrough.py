@@ -68,6 +68,16 @@ def test_photo_cache_fits_photos_and_keeps_the_most_recent(scene_dir):
     # never larger than the Scene's photos, never smaller than the encode size
     assert photo_size((32, 40), (960, 1200), (96, 128)) == (96, 120)
     assert photo_size((32, 40), (16, 20), (96, 128)) == (32, 40)
+    # held oversampled: fitted to the size (no finer detail than it holds), then enlarged with Lanczos
+    big = PhotoCache(scene, (48, 60), oversample=1.5)
+    assert big.fit_size == (48, 60) and big.size == (72, 90)
+    image, K = big.get(0)
+    small_image, small_K = PhotoCache(scene, (48, 60)).get(0)
+    assert image.shape == (3, 72, 90) and torch.allclose(K[:2], small_K[:2] * 1.5, rtol=1e-4, atol=1e-3)
+    assert 0.0 <= float(image.min()) and float(image.max()) <= 1.0
+    # the copy holds the fitted photo's content: shrunk back it is that photo
+    back = torch.nn.functional.interpolate(image[None], size=(48, 60), mode="area")[0]
+    assert float((back - small_image).abs().mean()) < 0.02
 
 
 @pytest.mark.slow
