@@ -16,7 +16,7 @@ from torch import Tensor
 from pointweave.scene import Scene
 from pointweave.views import fit_image
 
-__all__ = ["PhotoCache", "fit_photo", "photo_size"]
+__all__ = ["PhotoCache", "fit_photo", "held_size", "photo_size"]
 
 
 def photo_size(encode_size: tuple[int, int], output_size: tuple[int, int],
@@ -37,9 +37,13 @@ def fit_photo(image: np.ndarray, K: np.ndarray, size: tuple[int, int], oversampl
     a bicubic sample of the copy is close to an ideal interpolation of the photo); with ``K`` to match."""
     image, K = fit_image(image, K, *size)
     if oversample > 1.0:
-        image, K = fit_image(image, K, int(round(size[0] * oversample)), int(round(size[1] * oversample)),
-                             enlarge="lanczos")
+        image, K = fit_image(image, K, *held_size(size, oversample), enlarge="lanczos")
     return image, K
+
+
+def held_size(size: tuple[int, int], oversample: float) -> tuple[int, int]:
+    """``size`` ``(H, W)`` enlarged ``oversample`` times (at least 1), as :func:`fit_photo` holds a photo."""
+    return (int(round(size[0] * oversample)), int(round(size[1] * oversample))) if oversample > 1.0 else size
 
 
 class PhotoCache:
@@ -49,8 +53,7 @@ class PhotoCache:
     def __init__(self, scene: Scene, size: tuple[int, int], capacity: int = 12,
                  device: str | torch.device = "cpu", oversample: float = 1.0) -> None:
         self.fit_size, self.oversample = size, oversample
-        size = (int(round(size[0] * oversample)), int(round(size[1] * oversample))) if oversample > 1 else size
-        self.scene, self.size, self.capacity = scene, size, max(1, capacity)
+        self.scene, self.size, self.capacity = scene, held_size(size, oversample), max(1, capacity)
         self.device = torch.device(device)
         self._photos: OrderedDict[int, tuple[Tensor, Tensor]] = OrderedDict()
         self.loads = 0  # photos read and fitted (misses)

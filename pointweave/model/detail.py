@@ -1,11 +1,12 @@
 """Detail from the photos: a render at the working resolution lifted to the output resolution.
 
 The network's stages run at a working resolution (the one it was trained at); the output size gets
-the photos' own pixels. The attention-weighted depth d̂ is upsampled to the output size
-(bilinearly in log depth; where the 2×2 working-resolution neighbourhood spans a depth edge the
-transfer is switched off, so no colour is fetched for a point that floats between surfaces), the
-world point x = o + d̂ d of every output pixel is projected into each context photo at the photo's
-resolution, and the photos' colours there are fused with the decoder's image:
+the photos' own pixels. The attention-weighted depth d̂ is upsampled to the output size (bilinearly in
+log depth), after a search at the working resolution for the depth near d̂ at which the photos agree
+(a slightly wrong depth fetches the views' copies of a detail pixels apart, and they disagree). Where the
+2×2 working-resolution neighbourhood spans a depth edge, the nearer and the farther surface are both
+fetched and the one the photos agree on is drawn. The world point x = o + d d of every output pixel is
+projected into each context photo, and the photos' colours there are fused with the decoder's image:
 
     out = up(decoder image) + g · (c − up(down(c)))
 
@@ -13,7 +14,7 @@ where c is the colour the photos agree on (a weighted mean over the views that s
 photo, in front, not occluded by that view's own depth map, weighted toward the views whose ray to
 x is closest to the target ray), ``down``/``up`` go to the working resolution and back, so only
 the detail the decoder's image cannot hold is taken from the photos, and the gate g is 1 where
-the photos see x, agree on its colour and the depth is smooth, falling to 0 where they do not.
+the photos see x and agree on its colour, falling to 0 where they do not.
 Where retrieval is invalid or the views disagree the decoder's image stands (upsampled bicubically).
 No learned parameters.
 """
